@@ -49,15 +49,22 @@ U_LSB = (U_MAX - U_MIN) / DAC_MAX_CODE
 Y_LSB = ADC_VREF / ADC_MAX_COUNT / OUT_SHIFT_GAIN
 
 
+def _clamp(a, lo, hi):
+    """``np.clip(a, lo, hi)`` with the same values (NaN included): ``np.clip`` costs about
+    5 us of dispatch on the 2-element arrays of every PIL step, ``minimum(maximum())``
+    under 1 us."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def dac_code(u) -> np.ndarray:
     """DAC code(s) that give plant input(s) nearest to ``u`` volts (clamped to 0..4095)."""
     c = np.rint((np.asarray(u, dtype=float) - U_MIN) / U_LSB)
-    return np.clip(c, 0, DAC_MAX_CODE).astype(np.int64)
+    return _clamp(c, 0, DAC_MAX_CODE).astype(np.int64)
 
 
 def dac_volts(code) -> np.ndarray:
     """Plant input volts produced by DAC code(s) (through the input amplifier)."""
-    c = np.clip(np.asarray(code, dtype=np.int64), 0, DAC_MAX_CODE)
+    c = _clamp(np.asarray(code, dtype=np.int64), 0, DAC_MAX_CODE)
     v_dac = DAC_VMIN + (DAC_VMAX - DAC_VMIN) * c / DAC_MAX_CODE
     return IN_AMP_GAIN * (v_dac - IN_AMP_OFFSET)
 
@@ -66,7 +73,7 @@ def adc_count(y) -> np.ndarray:
     """ADC count(s) read for plant output(s) ``y`` volts (level shifter, 10-bit, clamped)."""
     v_adc = OUT_SHIFT_GAIN * np.asarray(y, dtype=float) + OUT_SHIFT_OFFSET
     c = np.rint(v_adc * ADC_MAX_COUNT / ADC_VREF)
-    return np.clip(c, 0, ADC_MAX_COUNT).astype(np.int64)
+    return _clamp(c, 0, ADC_MAX_COUNT).astype(np.int64)
 
 
 def adc_volts(count) -> np.ndarray:

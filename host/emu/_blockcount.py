@@ -67,6 +67,7 @@ typedef struct {
     uint64_t unknown_blocks;
     int64_t reason;
     uint64_t insn_pc, insn_before;
+    uint32_t *bcache[4];
 } counter_t;
 
 /* code hook on the few functions that access a cycle-exact register (DWT_CYCCNT): the
@@ -100,9 +101,15 @@ void muembed_block_hook(void *uc, uint64_t address, uint32_t size, void *ud)
         c->unknown_blocks++;
         n = size / 2u;
     } else {
-        while (i + 1u < size) {
-            i += (p[i + 1u] >> 3) >= 0x1Du ? 4u : 2u;
-            n++;
+        uint32_t *slot = c->bcache[r] ? &c->bcache[r][(address - c->base[r]) >> 1] : 0;
+        if (slot && (*slot >> 16) == size) {
+            n = *slot & 0xFFFFu;
+        } else {
+            while (i + 1u < size) {
+                i += (p[i + 1u] >> 3) >= 0x1Du ? 4u : 2u;
+                n++;
+            }
+            if (slot && size < 0x10000u) *slot = (size << 16) | n;
         }
     }
     c->blk_addr = address;
@@ -173,7 +180,8 @@ class Counter(ctypes.Structure):
                 ("base", ctypes.c_uint64 * 4), ("size", ctypes.c_uint64 * 4),
                 ("mem", ctypes.c_void_p * 4), ("emu_stop", ctypes.c_void_p),
                 ("unknown_blocks", ctypes.c_uint64), ("reason", ctypes.c_int64),
-                ("insn_pc", ctypes.c_uint64), ("insn_before", ctypes.c_uint64)]
+                ("insn_pc", ctypes.c_uint64), ("insn_before", ctypes.c_uint64),
+                ("bcache", ctypes.c_void_p * 4)]
 
 
 class UartState(ctypes.Structure):
@@ -237,8 +245,14 @@ def load():
     return None
 
 
-def install(uc, regions) -> tuple[Counter, object] | None:
+def install(uc, regions, read_only=()) -> tuple[Counter, object] | None:
     """Add the native block hook to ``uc``; ``regions`` = [(base, size, host_address)].
+
+    ``read_only``: indexes of regions whose bytes never change once emulation starts
+    (flash): their blocks' instruction counts are decoded once and kept in a table indexed
+    by the block's address (a block of the same start and size in unchanging memory has
+    the same instructions), about 10 ns per executed block less than decoding every time.
+    Regions with the same host memory and size share one table.
 
     Returns ``(counter, keepalive)`` or ``None`` when the library is unavailable.
     """
@@ -250,8 +264,12 @@ def install(uc, regions) -> tuple[Counter, object] | None:
         return None
     c = Counter()
     c.nregions = len(regions)
+    tables: dict = {}
     for i, (base, size, ptr) in enumerate(regions):
         c.base[i], c.size[i], c.mem[i] = base, size, ptr
+        if i in read_only:
+            t = tables.setdefault((ptr, size), (ctypes.c_uint32 * (size // 2))())
+            c.bcache[i] = ctypes.addressof(t)
     c.emu_stop = ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value
     fn = ctypes.cast(lib.muembed_block_hook, ctypes.c_void_p)
     hh = ctypes.c_size_t()
@@ -259,7 +277,7 @@ def install(uc, regions) -> tuple[Counter, object] | None:
                             ctypes.cast(ctypes.pointer(c), ctypes.c_void_p), 1, 0)
     if err != 0:
         return None
-    return c, (fn, hh, lib)
+    return c, (fn, hh, lib, tables)
 
 
 def install_code_hook(uc, counter: Counter, begin: int, end: int):

@@ -116,6 +116,20 @@ def test_c_crc_and_encode_vectors(c_harness):
     assert out[n:] == [c["frame_hex"] for c in VECTORS["frames"]]
 
 
+def test_c_crc_random_against_stdlib(c_harness):
+    # the firmware's byte-at-a-time CRC against an implementation we did not write: Python's
+    # binascii.crc_hqx is the MSB-first CRC with poly 0x1021 (CCITT-FALSE with init 0xFFFF);
+    # every length a frame's CRC can cover (2..66 bytes) and beyond, 2,000 random inputs
+    import binascii
+    import random
+
+    rng = random.Random(16)
+    data = [bytes(rng.randrange(256) for _ in range(rng.randrange(0, 80))) for _ in range(2000)]
+    data += [bytes([b] * n) for b in (0x00, 0xFF, 0x80, 0x01) for n in range(70)]
+    out = run_harness(c_harness, [f"crc {d.hex()}" for d in data])
+    assert [int(v) for v in out] == [binascii.crc_hqx(d, 0xFFFF) for d in data]
+
+
 def test_c_stream_vectors(c_harness):
     out = run_harness(c_harness, [f"stream {c['stream_hex']}" for c in VECTORS["streams"]])
     it = iter(out)

@@ -142,3 +142,34 @@ def test_native_uart_and_code_hook_match_the_python_paths(monkeypatch):
     assert not python[4].native_hook
     for other in (py_uart, mem_hook, python):
         assert other[:4] == fast[:4]
+
+
+def test_stepping_cpsie_i_in_the_model_changes_nothing_the_firmware_sees(monkeypatch):
+    """Waking from the pil firmware's ``cpsid i; wfi; cpsie i`` idle with the UART
+    interrupt held by PRIMASK, the model executes the ``cpsie i`` itself instead of an
+    ``emu_start`` bounded to one block (a speed-up only). Same line traffic (with the
+    firmware's DWT cycle counts), same retired-instruction count after every step, same
+    emulated time; exactly one ``emu_start`` less per stepped ``cpsie i``."""
+    from muembed.host import link
+    from muembed.host.emu.sam3x.core import Chip
+    from muembed.host.emu.transport import UnicornTransport
+
+    elf = pc.firmware("pil")["elf"]
+
+    def run():
+        t = UnicornTransport(elf)
+        out = bytearray(t.read(64, 1.0))
+        counts = []
+        for i in range(25):
+            t.write(link.pack_pil_step(i, (600 + 13 * i, 450 - 7 * i), (3.9, 1.2 + 0.01 * i)))
+            out += t.read(30, 1.0)
+            counts.append(t.instructions())
+        return bytes(out), counts, t.emu.cycles, t.emu.time(), t.emu.stats
+
+    fast = run()
+    assert fast[4]["cpsie_stepped"] >= 25                 # one wake per step at least
+    monkeypatch.setattr(Chip, "_step_cpsie_i", lambda self: False)
+    slow = run()
+    assert slow[4]["cpsie_stepped"] == 0
+    assert fast[:4] == slow[:4]
+    assert slow[4]["emu_starts"] - fast[4]["emu_starts"] == fast[4]["cpsie_stepped"]

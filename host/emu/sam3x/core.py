@@ -86,6 +86,7 @@ EXC_RETURN_THREAD_PSP = 0xFFFFFFFD
 EXC_RETURN_VALUES = {EXC_RETURN_HANDLER: "handler", EXC_RETURN_THREAD_MSP: "thread/MSP",
                      EXC_RETURN_THREAD_PSP: "thread/PSP"}
 WFI_OPCODE = 0xBF30
+CPSIE_I_OPCODE = 0xB662         # cpsie i
 B_SELF_OPCODE = 0xE7FE           # b .
 XPSR_T = 1 << 24                 # Thumb state
 XPSR_STKALIGN = 1 << 9           # the stacked xPSR bit: the stack was realigned by 4
@@ -203,7 +204,7 @@ class Chip:
         self.pclk = 0                    # peripheral clocks on (bit = peripheral ID)
         self.sleeping = False
         self.stats = {"exceptions": 0, "wfi": 0, "adc_conversions": 0, "dac_writes": 0,
-                      "ticks": 0, "rx_dropped": 0, "emu_starts": 0}
+                      "ticks": 0, "rx_dropped": 0, "emu_starts": 0, "cpsie_stepped": 0}
         self._map_memory()
         self._load_elf()
         self._clock_listeners: list = []
@@ -441,20 +442,6 @@ class Chip:
         return c.blk_before + thumb_instruction_count(code)
 
     # ------------------------------------------------------------------ interrupts
-    def _exec_priority(self, with_masks: bool = True) -> int:
-        nv = self.nvic
-        pr = 256
-        for e in nv.active:
-            pr = min(pr, nv.group(nv.priority(e)))
-        if with_masks:
-            primask, basepri = self._mask_regs.read()
-            if primask & PRIMASK_PM:
-                pr = min(pr, 0)
-            bp = basepri & PRIO_MASK
-            if bp:
-                pr = min(pr, nv.group(bp))
-        return pr
-
     def _enabled_pending_lines(self) -> int:
         nv = self.nvic
         en = nv.enabled
@@ -464,26 +451,44 @@ class Chip:
                 lines |= src.pending_lines()
         return lines & en
 
-    def _candidate(self, with_masks: bool = True, lines: int | None = None) -> int | None:
-        """The pending, enabled exception that would preempt now (None if none);
-        ``lines``: the enabled pending NVIC lines if already known."""
+    def _candidates(self, lines: int) -> tuple[int | None, int | None]:
+        """``(take, held)``: the pending, enabled exception that preempts now, and the one
+        that would if PRIMASK and BASEPRI masked nothing (``None`` where there is none);
+        ``lines``: the enabled pending NVIC lines. Among exceptions of equal group
+        priority the first in the order system exceptions (by number), then NVIC lines
+        (by number) wins; one pass gives both answers (the run loop asks both at
+        every turn)."""
         nv = self.nvic
-        if lines is None:
-            lines = self._enabled_pending_lines()
-        if not lines and not nv.sys_pending:
-            return None
-        best = None
-        cands = sorted(nv.sys_pending)
+        sysp = nv.sys_pending
+        if not lines and not sysp:
+            return None, None
+        group, priority = nv.group, nv.priority
+        ex = 256                                     # execution priority from the active
+        for e in nv.active:
+            g = group(priority(e))
+            if g < ex:
+                ex = g
+        primask, basepri = self._mask_regs.read()
+        exm = ex                                     # ... and with the masks
+        if primask & PRIMASK_PM and exm > 0:
+            exm = 0
+        bp = basepri & PRIO_MASK
+        if bp and group(bp) < exm:
+            exm = group(bp)
+        cands = sorted(sysp) if sysp else []
         while lines:
             low = lines & -lines
             cands.append(15 + low.bit_length())
             lines ^= low
-        ex = self._exec_priority(with_masks)
+        take = held = None
+        p_take, p_held = exm, ex
         for e in cands:
-            p = nv.group(nv.priority(e))
-            if p < ex and (best is None or p < nv.group(nv.priority(best))):
-                best = e
-        return best
+            p = group(priority(e))
+            if p < p_take:
+                take, p_take = e, p
+            if p < p_held:
+                held, p_held = e, p
+        return take, held
 
     def _enter_exception(self, exc: int) -> None:
         nv = self.nvic
@@ -548,7 +553,8 @@ class Chip:
         # hooks must exist before the first emu_start (docs/background.md)
         native = _blockcount.install(uc, [
             (FLASH_BASE, FLASH_SIZE, self._fptr), (0, FLASH_SIZE, self._fptr),
-            (SRAM_BASE, SRAM_SIZE, self._sptr), (SRAM0_ALIAS, SRAM0_SIZE, self._sptr)])
+            (SRAM_BASE, SRAM_SIZE, self._sptr), (SRAM0_ALIAS, SRAM0_SIZE, self._sptr)],
+            read_only=(0, 1))
         if native is not None:
             self._ctr, self._keep = native
             self.native_hook = True
@@ -910,7 +916,7 @@ class Chip:
                     return stop
                 continue
             lines = self._enabled_pending_lines()
-            cand = self._candidate(True, lines)
+            cand, held = self._candidates(lines)
             in_it = False
             if cand is not None:
                 # never split an IT block: the model could not restore its state exactly
@@ -920,20 +926,32 @@ class Chip:
                     self._raise_error()
                     continue
             if self.sleeping:
-                if (lines or self.nvic.sys_pending) and self._candidate(False, lines):
-                    self.sleeping = False                      # woken, but masked
+                if held is None:
+                    # asleep: skip to the next event; with none, only the host can wake it
+                    stop = self._sleep_to_next_event(c_end, idle_without_event=True)
+                    if stop:
+                        return stop
                     continue
-                # asleep: skip to the next event; with none, only the host can wake it
-                stop = self._sleep_to_next_event(c_end, idle_without_event=True)
-                if stop:
-                    return stop
-                continue
+                # woken, but masked: nothing else changed (no time passed), so go on
+                # with this turn's answers instead of asking them all again
+                self.sleeping = False
             if self.faults == "chip" and self._at_branch_to_self():
                 # a hang (`b .`): nothing changes until an event; skip to it (the cycles
                 # count as slept, so DWT_CYCCNT does not see them)
                 stop = self._sleep_to_next_event(c_end)
                 if stop:
                     return stop
+                continue
+            if not in_it and held is not None and self._step_cpsie_i():
+                nxt = self._next_event()
+                if (nxt is not None and nxt <= ctr.icount + self.slept) or \
+                        self._reset_request is not None:
+                    continue                                   # an event is due first
+                # one instruction later only PRIMASK changed: take what it held now
+                cand, held = self._candidates(lines)
+                if cand is not None:
+                    self._enter_exception(cand)
+                    self._raise_error()
                 continue
             # run until the next event, the cycle limit or the slice end
             icount = ctr.icount
@@ -942,7 +960,7 @@ class Chip:
             for e in (self._next_event(), c_end):
                 if e is not None:
                     target = min(target, icount + max(1, e - cycles))
-            if in_it or self._candidate(False, lines) is not None:
+            if in_it or held is not None:
                 target = icount + 1              # held by PRIMASK/BASEPRI/IT: poll per block
             ctr.deadline = max(0, target)
             ctr.reason = 0
@@ -995,6 +1013,30 @@ class Chip:
                     continue
                 raise EmulatorError(f"SAM3X8E model: emulation stopped unexpectedly at "
                                     f"{self.where(pc)}")
+
+    def _step_cpsie_i(self) -> bool:
+        """An interrupt is held by PRIMASK and the next instruction is ``cpsie i`` (the
+        firmware's sleep idiom: ``cpsid i; if idle: wfi; cpsie i``): execute that one
+        instruction here (PRIMASK.PM = 0, pc + 2, one instruction counted, the block
+        marks as the hook would set them) instead of an ``emu_start`` bounded to one
+        block, which costs about 10 us for the same effect. Returns False (nothing done)
+        for any other instruction."""
+        pc = self.pc
+        try:
+            if self._read_half(pc) != CPSIE_I_OPCODE:
+                return False
+        except UcError:
+            return False
+        primask, _ = self._mask_regs.read()
+        if not primask & PRIMASK_PM or self._rr(UC_ARM_REG_XPSR) & XPSR_IT_MASK:
+            return False                      # (inside an IT block the IT state advances)
+        self._rw(UC_ARM_REG_PRIMASK, primask & ~PRIMASK_PM)
+        self._rw(UC_ARM_REG_PC, pc + 2)
+        c = self._ctr
+        c.blk_addr, c.blk_before = pc, c.icount
+        c.icount += 1
+        self.stats["cpsie_stepped"] += 1
+        return True
 
     def _at_branch_to_self(self) -> bool:
         pc = self.pc

@@ -157,6 +157,8 @@ class Monitor:
         self._last_rx = time.monotonic()
         self._episodes = 0          # reconnects since the last telemetry frame
         self.ack_mark = 0           # queue length when the last ACK arrived
+        self.ack_marks: dict[int, int] = {}   # ... when the last ACK of each type arrived
+        self.ack_counts: dict[int, int] = {}  # ACKs received, by acknowledged type
         self.dropped = 0            # samples from before the last command, not shown
         self.restarts = 0           # firmware restarts seen (tick counter went back)
         self._t_base = 0.0
@@ -229,8 +231,11 @@ class Monitor:
             self._episodes = 0
             self._queue.append(self._sample(link.unpack_telemetry(fr)))
         elif fr.type == link.ACK:
-            self._acks.append(link.unpack_ack(fr))
+            a = link.unpack_ack(fr)
+            self._acks.append(a)
             self.ack_mark = len(self._queue)      # samples queued before this ACK
+            self.ack_marks[a] = self.ack_mark
+            self.ack_counts[a] = self.ack_counts.get(a, 0) + 1
         elif fr.type == link.NACK:
             self.nacks += 1
             nk = link.unpack_nack(fr)
@@ -335,6 +340,25 @@ class Monitor:
             if t_end is not None and time.monotonic() >= t_end:
                 return
             self._pump(0.05)
+
+    def await_ack(self, ftype: int, timeout: float) -> None:
+        """Wait (bounded) for the ACK of a ``ftype`` command that reached the firmware
+        another way, then forget the samples queued before that ACK.
+
+        For a firmware whose commands are not written on this link (the Renode hw loop
+        injects them through its plant exchange, host/emu/renode_lab.py): this link only
+        hears the ACK. Raises :class:`LinkError` when none comes within ``timeout``.
+        """
+        t_end = time.monotonic() + timeout
+        while ftype not in self.ack_marks:
+            if time.monotonic() >= t_end:
+                name = link.NAMES.get(ftype, f"0x{ftype:02x}")
+                raise LinkError(f"no ACK of {name} from the firmware on {self.name} within "
+                                f"{timeout:g} s")
+            self._pump(0.05)
+        for _ in range(min(self.ack_marks[ftype], len(self._queue))):
+            self._queue.popleft()
+            self.dropped += 1
 
     def drop_before_last_ack(self) -> None:
         """Forget the samples that arrived before the last command's ACK (the old state)."""

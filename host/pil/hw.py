@@ -5,8 +5,8 @@
   monitor does, through :class:`muembed.host.monitor.Monitor` (``SET_REF`` / ``RUN`` each
   sent until ACKed, telemetry decoded into samples). Renode: the same loop on Renode's
   ADC/DACC models (:mod:`muembed.host.emu.renode_lab`), where the commands reach the
-  firmware through the plant exchange and the UART only carries ACKs and telemetry, which
-  are read passively.
+  firmware through the plant exchange and the UART only carries ACKs and telemetry, read
+  by the same ``Monitor`` (which then sends nothing).
 - :class:`HwServer`: the hw firmware on Renode at the card's pace, its UART served on TCP
   for ``muembed monitor``.
 - :func:`hw_stage`: ``muembed pil --mode hw`` as one function (build, run, write
@@ -27,7 +27,7 @@ from muembed.host.monitor import Monitor
 from muembed.host.pil.firmware import prepare_firmware, require_hw_elf
 from muembed.host.pil.reference import ReferenceProfile, as_controller
 from muembed.host.pil.report import write_hw
-from muembed.host.pil.session import PilLink, stage_inputs
+from muembed.host.pil.session import stage_inputs
 
 HW_EMULATORS = ("unicorn", "renode")
 
@@ -135,9 +135,11 @@ def _run_hw_renode(elf, k, prof, n: int, lab, timeout: float = 2.0,
                    progress: bool = False) -> dict:
     """:func:`run_hw` on Renode: the lab on the ADC/DACC models (host.emu.renode_lab).
 
-    The UART socket carries the banner, the ACKs and the telemetry; ``SET_REF`` / ``RUN``
-    reach the firmware through the plant exchange (see host/emu/renode_lab.py for why).
-    Telemetry is read until ``n`` running periods have arrived after the ACK of ``RUN 1``.
+    The UART socket carries the banner, the ACKs and the telemetry, read by the same
+    :class:`~muembed.host.monitor.Monitor` as on Unicorn; ``SET_REF`` / ``RUN`` reach the
+    firmware through the plant exchange (see host/emu/renode_lab.py for why), so the monitor
+    sends nothing: it waits for the ACK of ``RUN 1`` (:meth:`Monitor.await_ack`, dropping
+    the stopped periods before it) and then takes ``n`` periods of telemetry.
     """
     from muembed.host.emu.renode import RenodeTransport, find_renode
     from muembed.host.emu.renode_lab import LabServer, LockstepHw
@@ -147,57 +149,46 @@ def _run_hw_renode(elf, k, prof, n: int, lab, timeout: float = 2.0,
     policy = LockstepHw(lab, prof, k.Ts, link.pack_set_ref, link.pack_run)
     server = LabServer(policy)
     tr = None
+    mon = None
     t0 = time.perf_counter()
+    wait_s = max(timeout, 10.0)
     try:
         tr = RenodeTransport(elf, renode=exe, step_hooks="off", fast=True,
                              extra_commands=[server.command()])
-        parser = link.FrameParser()
-        sess = PilLink(tr, timeout=timeout)
-        sess.parser = parser
-        banner = sess.wait_banner(timeout=max(timeout, 10.0))
-        if " hw " not in f" {banner} ":
-            raise InputError(f"{elf}: not a hw-mode firmware (banner {banner!r})")
-        rows: list = []
-        acks = {link.SET_REF: 0, link.RUN: 0}
-        nacks = 0
-        running = False
-        t_loop0 = time.perf_counter()
-        last = time.monotonic()
-        wait_s = max(timeout, 10.0)
-        while len(rows) < n:
-            server.check()
-            got = tr.read(4096, 0.2)
-            if not got:
-                if time.monotonic() - last > wait_s:
-                    raise LinkError(f"hw mode (renode): no frame from the firmware for "
-                                    f"{wait_s:g} s after {len(rows)} of {n} periods "
-                                    f"({server.conversions} plant exchanges); "
-                                    f"{tr.proc.tail(5)}")
-                continue
-            last = time.monotonic()
-            for f in parser.feed(got):
-                if f.type == link.ACK:
-                    a = link.unpack_ack(f)
-                    acks[a] = acks.get(a, 0) + 1
-                    running = running or a == link.RUN
-                elif f.type == link.NACK:
-                    nacks += 1
-                elif f.type == link.TELEMETRY and running and len(rows) < n:
-                    rows.append(link.unpack_telemetry(f))
-                    if progress and (len(rows) % 200 == 0 or len(rows) == n):
-                        print(f"hw: period {len(rows)}/{n}", file=sys.stderr, flush=True)
+        mon = Monitor(lambda: tr, name=f"{elf} (renode)", ts=k.Ts, retries=0,
+                      stall_timeout=wait_s, ack_timeout=timeout, log=_warnings_only)
+        mon.connect()
+        try:
+            mon.wait_alive(wait_s)
+            banner = mon.banner
+            if banner is None or " hw " not in f" {banner} ":
+                raise InputError(f"{elf}: not a hw-mode firmware (banner {banner!r})")
+            mon.await_ack(link.RUN, wait_s)
+            t_loop0 = time.perf_counter()
+            rows: list = []
+            for tel in mon.stream(count=n):
+                rows.append(tel)
+                if progress and (len(rows) % 200 == 0 or len(rows) == n):
+                    print(f"hw: period {len(rows)}/{n}", file=sys.stderr, flush=True)
+        except LinkError as exc:
+            server.check()                   # a failed plant exchange says more
+            raise LinkError(f"hw mode (renode): {exc} ({server.conversions} plant "
+                            f"exchanges); {tr.proc.tail(5)}") from None
         t_loop = time.perf_counter() - t_loop0
         server.check()
-        if nacks:
-            raise LinkError(f"hw mode (renode): the firmware NACKed {nacks} injected frames")
+        if mon.nacks:
+            raise LinkError(f"hw mode (renode): the firmware NACKed {mon.nacks} injected "
+                            "frames")
         info = tr.info()
         info.update({"plant_exchanges": server.conversions, "injected": policy.injected,
-                     "acks": {link.NAMES.get(a, str(a)): c for a, c in acks.items()},
+                     "acks": {link.NAMES.get(a, str(a)): c for a, c in mon.ack_counts.items()},
                      "loop_time_s": t_loop, "periods_per_s": n / max(t_loop, 1e-9),
-                     "wall_time_s": time.perf_counter() - t0,
+                     "wall_time_s": time.perf_counter() - t0, "monitor": mon.counters(),
                      "mechanism": "plant exchange per ADC conversion (host/emu/renode_lab.py)"})
     finally:
-        if tr is not None:
+        if mon is not None:
+            mon.close()
+        elif tr is not None:
             tr.close()
         server.close()
     return _hw_result(rows, policy.y_true[:n], banner, info)

@@ -319,6 +319,27 @@ def test_command_without_ack_fails_bounded():
     assert len(fw.rx) == 3
 
 
+def test_await_ack_keeps_only_the_periods_after_an_ack_it_did_not_cause():
+    # the Renode hw loop's case: RUN reaches the firmware another way, the link only hears
+    # the ACK; the stopped periods before it are dropped, nothing is written
+    before = b"".join(telemetry(t) for t in (1, 2, 3))
+    after = b"".join(telemetry(t, u=(1.0, 1.0)) for t in (4, 5))
+    ack_set = link.encode(link.ACK, bytes([link.SET_REF]))
+    ack_run = link.encode(link.ACK, bytes([link.RUN]))
+    lnk = ScriptedLink([before[:50], before[50:] + ack_set, ack_run + after[:7], after[7:]])
+    mon = monitor_on(lnk)
+    mon.connect()
+    mon.await_ack(link.RUN, 1.0)
+    got = list(mon.stream(count=2))
+    assert [s.tick for s in got] == [4, 5] and mon.dropped == 3
+    assert mon.ack_counts == {link.SET_REF: 1, link.RUN: 1} and lnk.written == b""
+    # no ACK: bounded, one clear error
+    mon2 = monitor_on(ScriptedLink([telemetry(1)]), stall_timeout=5.0)
+    mon2.connect()
+    with pytest.raises(LinkError, match="no ACK of RUN .* within 0.1 s"):
+        mon2.await_ack(link.RUN, 0.1)
+
+
 def test_plot_skips_cleanly_without_display(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)

@@ -15,9 +15,9 @@ uint16_t link_crc16(const uint8_t *data, size_t n)
     /* CRC-16/CCITT-FALSE (poly 0x1021 = x^16 + x^12 + x^5 + 1, init 0xFFFF, MSB first, no
      * reflection) a byte at a time: with x = (crc >> 8) ^ byte folded once by its high
      * nibble (x ^= x >> 4, which accounts for the x^12 term feeding back into the same
-     * byte), the new CRC is (crc << 8) ^ x·(x^12 + x^5 + 1). Equal to the bit-at-a-time
-     * loop for every input; about 10 instructions per byte instead of about 55, which is
-     * a quarter of a PIL step's non-control instructions (docs/firmware-registers.md). */
+     * byte), the new CRC is (crc << 8) ^ x * (x^12 + x^5 + 1). Equal to the bit-at-a-time
+     * loop for every input; about 10 instructions per byte instead of about 55 (the bit
+     * loop was about 40 % of what a PIL step runs outside the control computation). */
     uint16_t crc = 0xFFFFu;
     for (size_t i = 0; i < n; i++) {
         uint16_t x = (uint16_t)(((crc >> 8) ^ data[i]) & 0xFFu);

@@ -25,7 +25,9 @@ of commit ``BASE_COMMIT``, ``git show 67e87b8:host/emu/unicorn_sam3x.py`` into a
 temporary directory) runs the same loop in the same process, so the speed-up is measured
 against it under the same load (``"base_model"``; ``None`` without git or that commit), and
 so do the package's intermediate configurations (``"configurations"``: UART registers in
-Python, DWT_CYCCNT timed by a memory hook) to show what each change gave. Every
+Python, DWT_CYCCNT timed by a memory hook; the wake-up on a frame done by the model's
+Python turns instead of the one native call, ``MUEMBED_EMU_NOFAST=1``) to show what each
+change gave. Every
 configuration must give the same control-step instruction counts and bit-identical series.
 
 Run: ``.venv/bin/python benchmarks/pil.py`` -> ``benchmarks/results/pil.json``.
@@ -161,7 +163,8 @@ def _figures(reps) -> dict:
             "steps_per_s_all": [r["steps_per_s"] for r in reps],
             "steps_per_cpu_s": max(r["steps_per_cpu_s"] for r in reps),
             "instructions_per_control_step": best["instructions_per_step"],
-            "emu_starts": best["backend"].get("emu_starts")}
+            "emu_starts": best["backend"].get("emu_starts"),
+            "fast_wakes": best["backend"].get("fast_wakes")}
 
 
 def speed_comparison(elf, k, work: Path, reference) -> dict:
@@ -209,6 +212,13 @@ def speed_comparison(elf, k, work: Path, reference) -> dict:
     finally:
         os.environ.pop("MUEMBED_EMU_PYMMIO", None)
         Chip._precise_code_ranges = orig
+    os.environ["MUEMBED_EMU_NOFAST"] = "1"
+    try:
+        reps = [one(elf, k) for _ in range(2)]
+        configs["python_wake_turns"] = {**_figures(reps),
+                                        "bit_identical": all(same(r) for r in reps)}
+    finally:
+        os.environ.pop("MUEMBED_EMU_NOFAST", None)
     out["configurations"] = configs
     return out
 

@@ -23,6 +23,8 @@ sees (CSV, references, controller I/O) are plant-side volts.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 DAC_BITS = 12
@@ -56,6 +58,38 @@ def _clamp(a, lo, hi):
     return np.minimum(np.maximum(a, lo), hi)
 
 
+#: inputs up to this size take the scalar path (a PIL step converts 2 values: numpy's
+#: per-call dispatch costs more than the arithmetic); the same IEEE double operations in
+#: the same order, so bit-identical to the array path (tests/host/test_virtual_lab.py)
+_SCALAR_MAX = 4
+
+
+def _small_floats(x):
+    """``x`` as a list of finite Python floats when it is small, else ``None``."""
+    if type(x) is np.ndarray:
+        if x.ndim != 1 or x.size > _SCALAR_MAX or x.dtype != np.float64:
+            return None
+        vals = x.tolist()
+    elif type(x) in (tuple, list) and len(x) <= _SCALAR_MAX:
+        if not all(type(v) is float for v in x):
+            return None
+        vals = list(x)
+    else:
+        return None
+    return vals if all(map(math.isfinite, vals)) else None
+
+
+def _small_ints(x):
+    """``x`` as a list of Python ints when it is a small integer sequence, else ``None``."""
+    if type(x) is np.ndarray:
+        if x.ndim != 1 or x.size > _SCALAR_MAX or x.dtype.kind not in "iu":
+            return None
+        return x.tolist()
+    if type(x) in (tuple, list) and len(x) <= _SCALAR_MAX and all(type(v) is int for v in x):
+        return list(x)
+    return None
+
+
 def dac_code(u) -> np.ndarray:
     """DAC code(s) that give plant input(s) nearest to ``u`` volts (clamped to 0..4095)."""
     c = np.rint((np.asarray(u, dtype=float) - U_MIN) / U_LSB)
@@ -64,6 +98,11 @@ def dac_code(u) -> np.ndarray:
 
 def dac_volts(code) -> np.ndarray:
     """Plant input volts produced by DAC code(s) (through the input amplifier)."""
+    small = _small_ints(code)
+    if small is not None:
+        return np.array([IN_AMP_GAIN * (DAC_VMIN + (DAC_VMAX - DAC_VMIN)
+                                        * float(min(max(c, 0), DAC_MAX_CODE)) / DAC_MAX_CODE
+                                        - IN_AMP_OFFSET) for c in small])
     c = _clamp(np.asarray(code, dtype=np.int64), 0, DAC_MAX_CODE)
     v_dac = DAC_VMIN + (DAC_VMAX - DAC_VMIN) * c / DAC_MAX_CODE
     return IN_AMP_GAIN * (v_dac - IN_AMP_OFFSET)
@@ -71,6 +110,12 @@ def dac_volts(code) -> np.ndarray:
 
 def adc_count(y) -> np.ndarray:
     """ADC count(s) read for plant output(s) ``y`` volts (level shifter, 10-bit, clamped)."""
+    small = _small_floats(y)
+    if small is not None:
+        # round() on a float rounds half to even, as np.rint
+        return np.array([min(max(round((OUT_SHIFT_GAIN * v + OUT_SHIFT_OFFSET)
+                                       * ADC_MAX_COUNT / ADC_VREF), 0), ADC_MAX_COUNT)
+                         for v in small], dtype=np.int64)
     v_adc = OUT_SHIFT_GAIN * np.asarray(y, dtype=float) + OUT_SHIFT_OFFSET
     c = np.rint(v_adc * ADC_MAX_COUNT / ADC_VREF)
     return _clamp(c, 0, ADC_MAX_COUNT).astype(np.int64)

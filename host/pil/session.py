@@ -180,8 +180,9 @@ def run_pil(transport_factory: Callable[[], object], controller, duration: float
                      converters=True, T0=T0)
     lab.settle(k.output_offset)
     sim = simulate(k, prof, n, plant=plant)
-    cols = {name: np.zeros(n) for name in ("t", "r1", "r2", "y1", "y2", "u1", "u2", "dac1",
-                                           "dac2", "adc1", "adc2", "cycles", "instructions")}
+    names = ("t", "r1", "r2", "y1", "y2", "u1", "u2", "dac1", "dac2", "adc1", "adc2",
+             "cycles", "instructions")
+    table = np.zeros((n, len(names)))          # one row per step (one assignment each)
     t_wall0 = time.perf_counter()
     tr = transport_factory()
     try:
@@ -209,8 +210,7 @@ def run_pil(transport_factory: Callable[[], object], controller, duration: float
                    adc[0], adc[1], res.cycles,
                    (ic - icount) if ic is not None and icount is not None else -1)
             icount = ic
-            for name, v in zip(cols, row, strict=True):
-                cols[name][i] = v
+            table[i] = row
             fw_faults, rx_err = res.faults, res.rx_errors
             if progress and (i % 200 == 0 or i == n - 1):
                 print(f"pil: step {i + 1}/{n} t={i * T0:.2f}s y=({y[0]:.3f}, {y[1]:.3f}) "
@@ -223,6 +223,7 @@ def run_pil(transport_factory: Callable[[], object], controller, duration: float
                   "fw_rx_errors": int(rx_err)}
     finally:
         tr.close()
+    cols = {name: table[:, j].copy() for j, name in enumerate(names)}
     timing = {"wall_time_s": time.perf_counter() - t_wall0, "loop_time_s": t_loop,
               "loop_cpu_time_s": c_loop}
     report = pil_report(cols, sim, controller=k, source=ksrc, profile=prof,

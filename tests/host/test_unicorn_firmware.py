@@ -99,11 +99,12 @@ def test_native_and_python_hooks_count_the_same(monkeypatch):
 
 
 def test_native_uart_and_code_hook_match_the_python_paths(monkeypatch):
-    """The native UART registers (SR/RHR/THR) and the code-hook way of timing DWT_CYCCNT
-    are speed-ups only: the firmware must see the same line and the same instruction
-    counts as with the Python register code and the memory hook. Compared: every byte the
-    firmware sends (banner, 25 PIL replies with their DWT cycle counts), the exact retired
-    instruction count after each step and the emulated time -- all must be identical."""
+    """The native UART registers (SR/RHR/THR), the native DWT_CYCCNT read and the
+    code-hook way of timing DWT_CYCCNT are speed-ups only: the firmware must see the same
+    line and the same instruction counts as with the Python register code and the memory
+    hook. Compared: every byte the firmware sends (banner, 25 PIL replies with their DWT
+    cycle counts), the exact retired instruction count after each step and the emulated
+    time -- all must be identical."""
     from muembed.host import link
     from muembed.host.emu import _blockcount
     from muembed.host.emu.sam3x.core import Chip
@@ -126,12 +127,15 @@ def test_native_uart_and_code_hook_match_the_python_paths(monkeypatch):
     if not fast[4].native_hook:
         pytest.skip("native hooks unavailable (no host C compiler)")
     # the fast paths were really taken: ~100 UART accesses per step served natively
-    assert fast[4].native_mmio == ["UART"] and fast[4]._precise_code
+    assert fast[4].native_mmio == ["UART", "DWT"] and fast[4]._precise_code
     assert fast[4].uart.s.native_reads > 25 * 40 and fast[4].uart.s.native_writes >= 25 * 30
+    dwt = next(p for p in fast[4].peripherals if p.name == "DWT")
+    assert dwt.ns.native_reads >= 2 * 25                 # DWT_CYCCNT before/after each step
     assert len(fast[0]) >= 25 * 30
     monkeypatch.setenv("MUEMBED_EMU_PYMMIO", "1")          # Python UART registers
     py_uart = run()
     assert py_uart[4].native_mmio == [] and py_uart[4].uart.s.native_reads == 0
+    assert next(p for p in py_uart[4].peripherals if p.name == "DWT").ns.native_reads == 0
     monkeypatch.delenv("MUEMBED_EMU_PYMMIO")
     monkeypatch.setattr(Chip, "_precise_code_ranges", lambda self: [])   # memory hook
     mem_hook = run()
@@ -155,6 +159,7 @@ def test_stepping_cpsie_i_in_the_model_changes_nothing_the_firmware_sees(monkeyp
     from muembed.host.emu.transport import UnicornTransport
 
     elf = pc.firmware("pil")["elf"]
+    monkeypatch.setenv("MUEMBED_EMU_NOFAST", "1")         # the Python turns (next test: C)
 
     def run():
         t = UnicornTransport(elf)
@@ -173,3 +178,38 @@ def test_stepping_cpsie_i_in_the_model_changes_nothing_the_firmware_sees(monkeyp
     assert slow[4]["cpsie_stepped"] == 0
     assert fast[:4] == slow[:4]
     assert slow[4]["emu_starts"] - fast[4]["emu_starts"] == fast[4]["cpsie_stepped"]
+
+
+def test_native_fast_wake_changes_nothing_the_firmware_sees(monkeypatch):
+    """The PIL wake-up done in one native call (``muembed_fast_wake``: ``cpsie i``, UART
+    exception entry, handler, return, the thread's run to WFI) against the model's Python
+    turns doing the same (``MUEMBED_EMU_NOFAST=1``): the same line traffic with the
+    firmware's DWT cycle counts, the same retired-instruction count after every step, the
+    same emulated time and exception count; every step took the native path, and
+    repeated sequence numbers (the firmware answers without computing) too."""
+    from muembed.host import link
+    from muembed.host.emu.transport import UnicornTransport
+
+    elf = pc.firmware("pil")["elf"]
+
+    def run():
+        t = UnicornTransport(elf)
+        out = bytearray(t.read(64, 1.0))
+        counts = []
+        for i in range(40):
+            seq = i if i % 4 else max(i - 1, 0)            # every 4th step repeats its seq
+            t.write(link.pack_pil_step(seq, (600 + 13 * i, 450 - 7 * i), (3.9, 1.2 + 0.01 * i)))
+            out += t.read(30, 1.0)
+            counts.append(t.instructions())
+        st = t.emu.stats
+        return bytes(out), counts, t.emu.cycles, t.emu.time(), st["exceptions"], st
+
+    fast = run()
+    if not fast[5]["fast_wakes"]:
+        pytest.skip("native hooks unavailable (no host C compiler)")
+    assert fast[5]["fast_wakes"] == 40
+    monkeypatch.setenv("MUEMBED_EMU_NOFAST", "1")
+    slow = run()
+    assert slow[5]["fast_wakes"] == 0
+    assert fast[:5] == slow[:5]
+    assert len(fast[0]) >= 40 * 30

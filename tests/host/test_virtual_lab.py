@@ -285,3 +285,26 @@ def test_realistic_matrices_black_plant():
     A, B, C2 = realistic_matrices(Ad, Bd, C, plants.T0, Realism())
     dc = C2 @ np.linalg.solve(np.eye(8) - A, B)
     np.testing.assert_allclose(dc, C @ np.linalg.solve(np.eye(4) - Ad, Bd), rtol=1e-10)
+
+
+def test_rig_scalar_path_is_bit_identical_to_the_array_path():
+    # the PIL step converts 2 values at a time by Python float arithmetic (host/rig.py,
+    # _SCALAR_MAX); the same IEEE double operations in the same order as the numpy path, so
+    # the counts and volts must be equal bit for bit: 200,000 random outputs, every ADC
+    # rounding boundary of the window and beyond it, every DAC code and some out of range
+    from muembed.host import rig
+
+    rng = np.random.default_rng(16)
+    edges = ((np.arange(-40, rig.ADC_MAX_COUNT + 40) + 0.5) * rig.ADC_VREF / rig.ADC_MAX_COUNT
+             - rig.OUT_SHIFT_OFFSET) / rig.OUT_SHIFT_GAIN
+    y = np.concatenate([rng.uniform(-12.0, 12.0, 200_000), edges, np.nextafter(edges, 0)])
+    y = y[: y.size // 2 * 2]
+    whole = rig.adc_count(y)                              # > _SCALAR_MAX: the numpy path
+    pairs = np.concatenate([rig.adc_count(y[i:i + 2]) for i in range(0, y.size, 2)])
+    assert pairs.dtype == whole.dtype == np.int64 and np.array_equal(pairs, whole)
+    codes = np.concatenate([np.arange(-50, rig.DAC_MAX_CODE + 50), [0, rig.DAC_MAX_CODE, 7]])
+    v = rig.dac_volts(codes)
+    v2 = np.concatenate([rig.dac_volts((int(a), int(b))) for a, b in codes.reshape(-1, 2)])
+    assert np.array_equal(v.view(np.uint64), v2.view(np.uint64))
+    # non-finite values and other types take the numpy path unchanged
+    assert rig.adc_count(np.array([np.inf, -np.inf])).tolist() == [rig.ADC_MAX_COUNT, 0]

@@ -23,6 +23,7 @@ from __future__ import annotations
 import bisect
 import ctypes
 import mmap
+import os
 import struct
 import time
 from collections.abc import Callable
@@ -94,6 +95,7 @@ XPSR_IT_MASK = 0x0600FC00        # IT[7:0] (ICI/IT) bits
 CONTROL_SPSEL = 1 << 1
 PRIMASK_PM = 1
 INTNO_EXC_RETURN = 8             # UC_HOOK_INTR number for a branch to EXC_RETURN
+_NO_EVENT = (1 << 64) - 1        # muembed_fast_wake: nothing due
 REASON_EXC_RETURN = _blockcount.REASON_EXC_RETURN
 REASON_HOST_WAIT = _blockcount.REASON_HOST_WAIT
 
@@ -204,7 +206,8 @@ class Chip:
         self.pclk = 0                    # peripheral clocks on (bit = peripheral ID)
         self.sleeping = False
         self.stats = {"exceptions": 0, "wfi": 0, "adc_conversions": 0, "dac_writes": 0,
-                      "ticks": 0, "rx_dropped": 0, "emu_starts": 0, "cpsie_stepped": 0}
+                      "ticks": 0, "rx_dropped": 0, "emu_starts": 0, "cpsie_stepped": 0,
+                      "fast_wakes": 0}
         self._map_memory()
         self._load_elf()
         self._clock_listeners: list = []
@@ -560,7 +563,10 @@ class Chip:
             self.native_hook = True
         else:
             uc.hook_add(UC_HOOK_BLOCK, self._on_block)
-        uc.hook_add(UC_HOOK_INTR, self._on_intr)
+        self._intr_keep = _blockcount.install_intr_hook(uc, self._ctr, self._on_intr) \
+            if self.native_hook else None
+        if self._intr_keep is None:
+            uc.hook_add(UC_HOOK_INTR, self._on_intr)
         # the exact pc of an access to a precise register (DWT_CYCCNT): a memory hook
         # makes libunicorn take its slow path for every load and store of all code (about
         # 50 us per emu_start here), so with the native library the model hooks the
@@ -575,6 +581,7 @@ class Chip:
             if all(k is not None for k in keep):
                 self._keep = (self._keep, keep)
                 self._precise_code = True
+                self._ctr.precise_code = 1
         if not self._precise_code:
             self._add_precise_mem_hooks()
         uc.hook_add(UC_HOOK_MEM_READ_UNMAPPED | UC_HOOK_MEM_WRITE_UNMAPPED
@@ -585,6 +592,7 @@ class Chip:
         from unicorn.unicorn_py3.unicorn import MMIO_READ_CFUNC, MMIO_WRITE_CFUNC, uclib
 
         self._mmio_keep = []
+        ctr = self._ctr
         fr_get, fw_get = self._fast_r.get, self._fast_w.get
         natives = {}
         if self.native_hook:
@@ -594,6 +602,7 @@ class Chip:
                     natives[offer[0]] = (p, offer)
         for page in pages:
             def rd(_h, offset, size, _ud, page=page):
+                ctr.py_calls += 1
                 try:
                     if size == 4:
                         f = fr_get(page + offset)
@@ -605,6 +614,7 @@ class Chip:
                     return 0
 
             def wr(_h, offset, size, value, _ud, page=page):
+                ctr.py_calls += 1
                 try:
                     if size == 4:
                         f = fw_get(page + offset)
@@ -627,6 +637,36 @@ class Chip:
                 err = uclib.uc_mmio_map(uc._uch, page, 0x1000, frd, None, fwr, None)
             if err != 0:
                 raise UcError(err)
+        self._install_fast_wake()
+
+    def _install_fast_wake(self) -> None:
+        """Set up ``muembed_fast_wake`` (:meth:`_fast_wake`) when the native library,
+        its hooks and a peripheral whose line it can evaluate are there."""
+        self._fast = None
+        lib = _blockcount.load() if self.native_hook and self._intr_keep is not None else None
+        srcs = [p for p in self.peripherals
+                if getattr(p, "irq", None) is not None and p.native_line() is not None]
+        if lib is None or len(srcs) != 1 or os.environ.get("MUEMBED_EMU_NOFAST") == "1":
+            return
+        from unicorn import arm_const
+        from unicorn.unicorn_py3.unicorn import uclib
+
+        f = _blockcount.FastWake()
+        f.ctr = ctypes.cast(ctypes.pointer(self._ctr), ctypes.c_void_p)
+        f.reg_read = ctypes.cast(uclib.uc_reg_read, ctypes.c_void_p)
+        f.reg_write = ctypes.cast(uclib.uc_reg_write, ctypes.c_void_p)
+        f.emu_start = ctypes.cast(uclib.uc_emu_start, ctypes.c_void_p)
+        for i, name in enumerate(_blockcount.FAST_REGS):
+            f.reg[i] = getattr(arm_const, f"UC_ARM_REG_{name}")
+        f.sram_base[0], f.sram_size[0] = SRAM_BASE, SRAM_SIZE
+        f.sram_base[1], f.sram_size[1] = SRAM0_ALIAS, SRAM0_SIZE
+        f.sram = self._sptr
+        fn = lib.muembed_fast_wake
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        fn.restype = ctypes.c_int
+        self._fast, self._fast_p, self._fast_fn = f, ctypes.addressof(f), fn
+        p = srcs[0]
+        self._fast_src = (p, 1 << p.irq, 16 + p.irq)
 
     def _add_precise_mem_hooks(self) -> None:
         for addr in sorted(self._precise):
@@ -942,6 +982,12 @@ class Chip:
                 if stop:
                     return stop
                 continue
+            if not in_it and held is not None and self._fast is not None:
+                rc = self._fast_wake(lines, held, c_end, slice_instructions)
+                if rc is not None:
+                    if rc:
+                        return rc
+                    continue
             if not in_it and held is not None and self._step_cpsie_i():
                 nxt = self._next_event()
                 if (nxt is not None and nxt <= ctr.icount + self.slept) or \
@@ -969,50 +1015,106 @@ class Chip:
             self.stats["emu_starts"] += 1
             try:
                 uc.emu_start(pc | 1, 0)
+                err = 0
             except UcError as exc:
-                if (self.faults == "chip" and exc.errno == UC_ERR_INSN_INVALID
-                        and self._fault_pending is None):
-                    self._fault_pending = f"undefined instruction at {self.where(self.pc)}"
-                if self._error is None and self._fault_pending is None:
-                    self._error = EmulatorError(f"SAM3X8E model: unicorn stopped: {exc} at "
-                                                f"{self.where(self.pc)}")
-            if self._precise_switch:
-                self._precise_switch = self._precise_code = False
-                self._add_precise_mem_hooks()
-                uc.ctl_flush_tb()                 # hooks apply to new translations only
-            if self._error is not None:
-                self._raise_error()
-            if self._fault_pending is not None:
-                self._take_fault()
-                self._raise_error()
-                continue
-            pc = self.pc
-            reason = ctr.reason
-            if reason == REASON_EXC_RETURN:
-                # pc holds the EXC_RETURN value: never inside a halt loop
-                self._return_from_exception(pc | 1)
-                self._raise_error()
-                continue
-            self._check_halt(pc)
-            if self.halted:
-                continue
-            if reason == REASON_HOST_WAIT:
-                # polling an empty receiver: return to the host unless input is queued
-                queued = False
-                for p in self._host_waiters:
-                    queued = p.on_host_wait() or queued
-                if not queued:
-                    return "rx-wait"
-                continue
-            if not ctr.stopping:
-                # emulation ended by itself: WFI (pc is after the instruction)
-                hw = self._read_half(pc - 2) if pc >= 2 else 0
-                if hw == WFI_OPCODE:
-                    self.sleeping = True
-                    self.stats["wfi"] += 1
-                    continue
-                raise EmulatorError(f"SAM3X8E model: emulation stopped unexpectedly at "
-                                    f"{self.where(pc)}")
+                err = exc.errno
+            stop = self._after_emu_start(err)
+            if stop is not None:
+                return stop
+
+    def _after_emu_start(self, err: int) -> str | None:
+        """What the run loop does after each ``emu_start`` (``err``: its ``uc_err``, 0 for
+        none): errors, faults, exception return, halts, host waits, WFI. Returns
+        ``"rx-wait"`` when :meth:`run` must return, else ``None`` (go on)."""
+        ctr = self._ctr
+        if err:
+            exc = UcError(err)
+            if (self.faults == "chip" and err == UC_ERR_INSN_INVALID
+                    and self._fault_pending is None):
+                self._fault_pending = f"undefined instruction at {self.where(self.pc)}"
+            if self._error is None and self._fault_pending is None:
+                self._error = EmulatorError(f"SAM3X8E model: unicorn stopped: {exc} at "
+                                            f"{self.where(self.pc)}")
+        if self._precise_switch:
+            self._precise_switch = self._precise_code = False
+            self._ctr.precise_code = 0
+            self._add_precise_mem_hooks()
+            self.uc.ctl_flush_tb()                # hooks apply to new translations only
+        if self._error is not None:
+            self._raise_error()
+        if self._fault_pending is not None:
+            self._take_fault()
+            self._raise_error()
+            return None
+        pc = self.pc
+        reason = ctr.reason
+        if reason == REASON_EXC_RETURN:
+            # pc holds the EXC_RETURN value: never inside a halt loop
+            self._return_from_exception(pc | 1)
+            self._raise_error()
+            return None
+        self._check_halt(pc)
+        if self.halted:
+            return None
+        if reason == REASON_HOST_WAIT:
+            # polling an empty receiver: return to the host unless input is queued
+            queued = False
+            for p in self._host_waiters:
+                queued = p.on_host_wait() or queued
+            return None if queued else "rx-wait"
+        if not ctr.stopping:
+            # emulation ended by itself: WFI (pc is after the instruction)
+            hw = self._read_half(pc - 2) if pc >= 2 else 0
+            if hw == WFI_OPCODE:
+                self.sleeping = True
+                self.stats["wfi"] += 1
+                return None
+            raise EmulatorError(f"SAM3X8E model: emulation stopped unexpectedly at "
+                                f"{self.where(pc)}")
+        return None
+
+    def _fast_wake(self, lines: int, held: int, c_end, slice_instructions: int):
+        """The PIL wake-up in one native call (``muembed_fast_wake``): ``cpsie i``, the
+        UART exception, its handler, the return and the thread's run to its next stop,
+        the same steps the turns of :meth:`run` take, when nothing else is pending or
+        due. Returns ``None`` when the native side declined (nothing was done), else what
+        :meth:`_after_emu_start` says about the last ``emu_start`` (``""`` to go on)."""
+        src = self._fast_src
+        nv = self.nvic
+        if (lines != src[1] or held != src[2] or nv.active or nv.sys_pending
+                or self._reset_request is not None or not self._precise_code
+                or self._error is not None or self._fault_pending is not None):
+            return None
+        line = src[0].native_line()
+        if line is None:
+            return None
+        f = self._fast
+        f.uart, f.uart_imr = line
+        nxt = self._next_event()
+        ev = None if c_end is None else c_end
+        if nxt is not None and (ev is None or nxt < ev):
+            ev = nxt
+        f.event_at = _NO_EVENT if ev is None else max(0, ev - self.slept)
+        f.slice = slice_instructions
+        f.vtor = nv.vtor
+        f.exc = held
+        rc = self._fast_fn(self._uch, self._fast_p)
+        if rc == 0:
+            return None
+        st = self.stats
+        st["cpsie_stepped"] += 1
+        st["exceptions"] += 1
+        st["emu_starts"] += 1
+        st["fast_wakes"] += 1
+        nv.pending &= ~(1 << (held - 16))
+        nv.active.append(held)
+        self.sleeping = False
+        if rc >= 3:
+            nv.active.pop()
+            if rc == 3:
+                return ""
+            st["emu_starts"] += 1
+        return self._after_emu_start(int(f.err)) or ""
 
     def _step_cpsie_i(self) -> bool:
         """An interrupt is held by PRIMASK and the next instruction is ``cpsie i`` (the

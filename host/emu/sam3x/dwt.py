@@ -4,11 +4,17 @@ The model runs at one cycle per instruction, so ``DWT_CYCCNT`` counts retired
 instructions while the core runs (it stops in WFI sleep, as the core clock does). Reads
 are exact to the instruction: the core hooks ``DWT_CYCCNT`` (:attr:`Dwt.precise`) to learn
 the accessing pc and counts the instructions before it in its translation block
-(``chip.access_icount()``).
+(``chip.access_icount()``). With the native library, a read of ``DWT_CYCCNT`` while the
+counter runs is answered by ``muembed_dwt_read`` (:mod:`muembed.host.emu._blockcount`) by
+the same rule from the state mirrored in :attr:`Dwt.ns`, without a Python call; every
+other access of the page comes here.
 """
 
 from __future__ import annotations
 
+import ctypes
+
+from muembed.host.emu import _blockcount
 from muembed.host.emu.sam3x import regs as R
 from muembed.host.emu.sam3x.peripheral import Peripheral
 
@@ -21,11 +27,20 @@ class Dwt(Peripheral):
     name = "DWT"
     precise = (R.DWT_CYCCNT,)
 
+    def __init__(self, chip):
+        self.ns = _blockcount.DwtState()      # what the native read needs, kept current
+        super().__init__(chip)
+
     def reset(self) -> None:
         self.demcr = 0
         self.ctrl = 0
         self.cyc_base = 0                     # CYCCNT = (icount - base) while enabled
         self.cyc_frozen = 0
+        self._sync()
+
+    def _sync(self) -> None:
+        self.ns.running = int(self.running())
+        self.ns.cyc_base = self.cyc_base & 0xFFFFFFFFFFFFFFFF
 
     def running(self) -> bool:
         """CYCCNT counts (CYCCNTENA and TRCENA)."""
@@ -45,6 +60,7 @@ class Dwt(Peripheral):
             self.cyc_base = self.chip.access_icount() - cur
         elif running and not self.running():
             self.cyc_frozen = cur
+        self._sync()
 
     def define_registers(self) -> None:
         def ctrl_w(v):
@@ -60,9 +76,24 @@ class Dwt(Peripheral):
         def cyccnt_w(v):
             self.cyc_frozen = v & 0xFFFFFFFF
             self.cyc_base = self.chip.access_icount() - (v & 0xFFFFFFFF)
+            self._sync()
 
         self.reg(R.SCB_DEMCR, "DEMCR", lambda: self.demcr, demcr_w)
         self.reg(R.DWT_CTRL, "DWT_CTRL",
                  lambda: (NUMCOMP << R.DWT_CTRL_NUMCOMP_SHIFT) | self.ctrl, ctrl_w)
         self.reg(R.DWT_CYCCNT, "DWT_CYCCNT", self.cyccnt, cyccnt_w)
         self.reg(R.DWT_LAR, "DWT_LAR", None, lambda v: None)
+
+    def native_mmio(self, counter):
+        lib = _blockcount.load()
+        if lib is None or _blockcount.native_mmio_disabled():
+            return None
+        ns = self.ns
+        ns.ctr = ctypes.cast(ctypes.pointer(counter), ctypes.c_void_p)
+
+        def set_fallback(rd, wr):
+            ns.py_read, ns.py_write = rd, wr
+
+        ud = ctypes.cast(ctypes.pointer(ns), ctypes.c_void_p)
+        return (R.DWT_BASE & ~0xFFF, ctypes.cast(lib.muembed_dwt_read, ctypes.c_void_p),
+                ctypes.cast(lib.muembed_dwt_write, ctypes.c_void_p), ud, set_fallback)

@@ -114,3 +114,10 @@ class Peripheral:
         ``counter`` is the core's shared counter structure.
         """
         return None
+
+    def native_line(self):
+        """``(state_address, mask)`` when the native PIL wake-up
+        (``muembed_fast_wake`` in :mod:`muembed.host.emu._blockcount`) can tell from the
+        shared line state whether this peripheral's NVIC line is asserted (the UART:
+        ``status & mask``), else ``None``."""
+        return None

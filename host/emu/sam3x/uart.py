@@ -48,6 +48,8 @@ class Uart(Peripheral):
         s.tx = ctypes.cast(self._txbuf, ctypes.c_void_p)
         s.tx_cap = TX_CAPACITY
         self.tx_out = bytearray()            # bytes sent on UTXD, not yet taken by the host
+        self._s_addr = ctypes.addressof(s)
+        self._native_line = None             # decided at the first native_line() call
         super().__init__(chip)
 
     def reset(self) -> None:
@@ -161,6 +163,12 @@ class Uart(Peripheral):
         ud = ctypes.cast(ctypes.pointer(s), ctypes.c_void_p)
         return (R.UART_BASE & ~0xFFF, ctypes.cast(lib.muembed_uart_read, ctypes.c_void_p),
                 ctypes.cast(lib.muembed_uart_write, ctypes.c_void_p), ud, set_fallback)
+
+    def native_line(self):
+        if self._native_line is None:
+            self._native_line = (_blockcount.load() is not None
+                                 and not _blockcount.native_mmio_disabled())
+        return (self._s_addr, self.imr) if self._native_line else None
 
     # --- the host's side of the line
     def drain_tx(self) -> bytearray:

@@ -294,7 +294,8 @@ def rig_constants() -> list[dict]:
 
     out = []
     for name, v in vars(rig).items():
-        if not name.isupper() or name in RIG_DERIVED or isinstance(v, bool):
+        if (not name.isupper() or name.startswith("_") or name in RIG_DERIVED
+                or isinstance(v, bool)):
             continue
         if isinstance(v, int):
             out.append({"name": f"RIG_{name}", "c": str(v), "group": name.split("_")[0]})

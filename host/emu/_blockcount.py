@@ -38,7 +38,17 @@ from pathlib import Path
 REASON_EXC_RETURN = 1
 REASON_HOST_WAIT = 2
 
+# libunicorn's enum values the C side needs (from the binding, so they cannot drift)
+from unicorn import UC_CTL_IO_WRITE as _UC_CTL_IO_WRITE  # noqa: E402
+from unicorn import UC_CTL_TLB_FLUSH as _UC_CTL_TLB_FLUSH  # noqa: E402
+from unicorn import UC_MEM_FETCH as _UC_MEM_FETCH  # noqa: E402
+from unicorn import UC_PROT_ALL as _UC_PROT_ALL  # noqa: E402
+from unicorn import UC_PROT_READ as _UC_PROT_READ  # noqa: E402
+from unicorn import UC_PROT_WRITE as _UC_PROT_WRITE  # noqa: E402
+
 from muembed.host.emu.sam3x import regs as _R  # noqa: E402
+
+_UC_PROT_RW = _UC_PROT_READ | _UC_PROT_WRITE
 
 #: entries of the native hook's block-count cache (a power of two)
 BCACHE_SIZE = 4096
@@ -56,6 +66,14 @@ _C_CONSTANTS = f"""
 #define RX_POLLS_BEFORE_WAIT {RX_POLLS_BEFORE_WAIT}u
 #define REASON_HOST_WAIT {REASON_HOST_WAIT}
 #define REASON_EXC_RETURN {REASON_EXC_RETURN}
+#define SRAM_LO 0x{_R.SRAM_BASE:08X}u
+#define SRAM_HI 0x{_R.SRAM_BASE + _R.SRAM_SIZE:08X}u
+#define SRAM0_LO 0x{_R.SRAM0_ALIAS_BASE:08X}u
+#define SRAM0_HI 0x{_R.SRAM0_ALIAS_BASE + _R.SRAM0_ALIAS_SIZE:08X}u
+#define UC_MEM_FETCH_ {_UC_MEM_FETCH}
+#define UC_PROT_ALL_ {_UC_PROT_ALL}u
+#define UC_PROT_RW_ {_UC_PROT_RW}u
+#define UC_CTL_TLB_FLUSH_WRITE {(_UC_CTL_IO_WRITE << 30) | _UC_CTL_TLB_FLUSH}
 #define BCACHE_SIZE {BCACHE_SIZE}u
 #define INTNO_EXC_RETURN 8u
 #define DWT_CYCCNT_OFF 0x{_R.DWT_CYCCNT & 0xFFF:03X}u
@@ -213,6 +231,37 @@ void muembed_uart_write(void *uc, uint64_t off, unsigned size, uint64_t value, v
         return;
     }
     u->py_write(uc, off, size, value, 0);
+}
+
+/* Unicorn's virtual-TLB fill (UC_TLB_VIRTUAL): identity mapping with all permissions,
+   except that SRAM is filled without execute permission until the CPU first fetches an
+   instruction from it. libunicorn keeps every store to a page whose TLB entry allows
+   execution on its slow path (its self-modifying-code check: about 60 ns a store against
+   5 ns), and the M-profile default memory map makes SRAM executable, so without this
+   every stack push and byte store of the firmware is slow. At the first fetch from SRAM
+   (code copied there, the fault tests' injected loops) the fill switches to all
+   permissions for SRAM too and flushes the TLB, so from then on every SRAM store is checked
+   against translated code again: the exact semantics, at the old speed. The memory map's
+   own permissions and the unmapped-access hooks apply behind it. */
+typedef struct { uint64_t paddr; uint32_t perms; } tlb_entry_t;
+typedef int (*ctl_fn)(void *uc, int control, ...);
+typedef struct { ctl_fn ctl; uint64_t sram_exec; uint64_t fills; } tlb_t;
+int muembed_tlb_fill(void *uc, uint64_t addr, int type, tlb_entry_t *e, void *ud)
+{
+    tlb_t *t = (tlb_t *)ud;
+    int sram = (addr >= SRAM_LO && addr < SRAM_HI) || (addr >= SRAM0_LO && addr < SRAM0_HI);
+    t->fills++;
+    e->paddr = addr;
+    e->perms = UC_PROT_ALL_;
+    if (sram && !t->sram_exec) {
+        if (type == UC_MEM_FETCH_) {
+            t->sram_exec = 1;               /* code in SRAM: back to exact store checks */
+            t->ctl(uc, UC_CTL_TLB_FLUSH_WRITE);
+        } else {
+            e->perms = UC_PROT_RW_;
+        }
+    }
+    return 1;
 }
 
 /* UC_HOOK_INTR: the exception return (a branch to EXC_RETURN) stops with its reason;
@@ -592,6 +641,35 @@ def install_intr_hook(uc, counter: Counter, py_intr):
     if err != 0:
         return None
     return fn, hh, cfn, st
+
+
+class TlbState(ctypes.Structure):
+    """The TLB fill's state: ``sram_exec`` (an instruction was fetched from SRAM), ``fills``."""
+
+    _fields_ = [("ctl", ctypes.c_void_p), ("sram_exec", ctypes.c_uint64),
+                ("fills", ctypes.c_uint64)]
+
+
+def install_tlb_fill(uc):
+    """Switch ``uc`` to Unicorn's virtual TLB with the native fill above (SRAM without
+    execute permission until code runs there, so stores to it take the fast path). Returns
+    ``(state, keepalive)``, or ``None`` (nothing changed) when the library is unavailable."""
+    from unicorn import UC_HOOK_TLB_FILL, UC_TLB_VIRTUAL
+    from unicorn.unicorn_py3.unicorn import uclib
+
+    lib = load()
+    if lib is None:
+        return None
+    st = TlbState()
+    st.ctl = ctypes.cast(uclib.uc_ctl, ctypes.c_void_p)
+    uc.ctl_set_tlb_mode(UC_TLB_VIRTUAL)
+    fn = ctypes.cast(lib.muembed_tlb_fill, ctypes.c_void_p)
+    hh = ctypes.c_size_t()
+    err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), UC_HOOK_TLB_FILL, fn,
+                            ctypes.cast(ctypes.pointer(st), ctypes.c_void_p), 1, 0)
+    if err != 0:
+        raise RuntimeError(f"uc_hook_add(UC_HOOK_TLB_FILL) failed ({err})")
+    return st, (fn, hh)
 
 
 def install_code_hook(uc, counter: Counter, begin: int, end: int):

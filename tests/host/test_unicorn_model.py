@@ -155,6 +155,35 @@ def test_bad_accesses_and_faults_are_errors(elf, cmd, msg):
         emu.run(wall_timeout=10)
 
 
+def test_code_in_sram_runs_and_guest_stores_into_it_are_seen(elf):
+    """The model fills SRAM pages without execute permission for data accesses (stores to
+    them stay on libunicorn's fast path; host/emu/_blockcount.py, muembed_tlb_fill) and
+    with it at the first instruction fetch: code in SRAM still runs, and a guest store
+    into code that already ran is seen when it runs again (as on the Cortex-M3, which has
+    no cache)."""
+    from unicorn.arm_const import UC_ARM_REG_PC, UC_ARM_REG_R0, UC_ARM_REG_R3
+
+    emu = _boot(elf)
+    a, b = 0x20084000, 0x20084040                  # SRAM1, one 1 KiB page, clear of stack
+
+    def run_at(addr):
+        emu._rw(UC_ARM_REG_PC, addr)
+        emu.sleeping = False
+        assert emu.run(wall_timeout=10) == "idle"
+        return emu.uc.reg_read(UC_ARM_REG_R0)
+
+    tlb = emu._tlb_keep[0] if emu._tlb_keep else None
+    assert tlb is None or not tlb.sram_exec               # the firmware ran from flash only
+    emu.uc.mem_write(b, bytes.fromhex("0120" "30bf"))            # b: movs r0, #1; wfi
+    assert run_at(b) == 1
+    assert tlb is None or tlb.sram_exec == 1              # exact store checks from now on
+    emu.uc.mem_write(a, bytes.fromhex("0222" "1a70" "30bf"))     # a: movs r2, #2;
+    emu._rw(UC_ARM_REG_R3, b)                                     #    strb r2, [r3]; wfi
+    run_at(a)
+    assert bytes(emu.uc.mem_read(b, 2)) == bytes.fromhex("0220")  # b: movs r0, #2 now
+    assert run_at(b) == 2
+
+
 def test_deterministic_instruction_count(elf):
     counts = []
     for _ in range(2):

@@ -18,9 +18,19 @@ void app_link_init(void)
 
 void app_link_send(uint8_t type, const uint8_t *payload, uint8_t len)
 {
-    uint8_t frame[LINK_MAX_FRAME];
-    uint32_t n = (uint32_t)link_encode(type, payload, len, frame);
-    uart_write(frame, n);
+    /* the bytes link_encode() would build, sent in three pieces without the frame copy */
+    uint8_t head[4] = {LINK_SYNC0, LINK_SYNC1, type, len};
+    uint8_t tail[2];
+    uint16_t crc;
+    if (len > LINK_MAX_PAYLOAD) {
+        return;
+    }
+    crc = link_crc16_update(link_crc16(&head[2], 2u), payload, len);
+    tail[0] = (uint8_t)(crc & 0xFFu);
+    tail[1] = (uint8_t)(crc >> 8);
+    uart_write(head, 4u);
+    uart_write(payload, len);
+    uart_write(tail, 2u);
 }
 
 void app_link_ack(uint8_t type)

@@ -12,13 +12,17 @@
 
 uint16_t link_crc16(const uint8_t *data, size_t n)
 {
+    return link_crc16_update(0xFFFFu, data, n);
+}
+
+uint16_t link_crc16_update(uint16_t crc, const uint8_t *data, size_t n)
+{
     /* CRC-16/CCITT-FALSE (poly 0x1021 = x^16 + x^12 + x^5 + 1, init 0xFFFF, MSB first, no
      * reflection) a byte at a time: with x = (crc >> 8) ^ byte folded once by its high
      * nibble (x ^= x >> 4, which accounts for the x^12 term feeding back into the same
      * byte), the new CRC is (crc << 8) ^ x * (x^12 + x^5 + 1). Equal to the bit-at-a-time
      * loop for every input; about 10 instructions per byte instead of about 55 (the bit
      * loop was about 40 % of what a PIL step runs outside the control computation). */
-    uint16_t crc = 0xFFFFu;
     for (size_t i = 0; i < n; i++) {
         uint16_t x = (uint16_t)(((crc >> 8) ^ data[i]) & 0xFFu);
         x = (uint16_t)(x ^ (x >> 4));
@@ -74,6 +78,7 @@ static void drop(link_parser_t *p, uint8_t k)
 {
     memmove(p->buf, &p->buf[k], (size_t)(p->n - k));
     p->n = (uint8_t)(p->n - k);
+    p->need = 0u; /* a new candidate at buf[0]: its header is checked again */
 }
 
 void link_parser_push(link_parser_t *p, uint8_t byte)
@@ -88,6 +93,9 @@ void link_parser_push(link_parser_t *p, uint8_t byte)
 
 int link_parser_next(link_parser_t *p, link_frame_t *out)
 {
+    if (p->need != 0u && p->n < p->need) {
+        return 0; /* the candidate's header passed before: still waiting for its rest */
+    }
     for (;;) {
         if (p->n == 0u) {
             return 0;
@@ -119,6 +127,7 @@ int link_parser_next(link_parser_t *p, link_frame_t *out)
         }
         uint8_t need = (uint8_t)(len + LINK_OVERHEAD);
         if (p->n < need) {
+            p->need = need;
             return 0;
         }
         uint16_t crc = link_crc16(&p->buf[2], (size_t)len + 2u);

@@ -67,6 +67,7 @@ typedef struct {
     uint8_t buf[LINK_MAX_FRAME];
     uint8_t n;               /* unconsumed bytes in buf */
     uint8_t last_bad_type;   /* type byte of the last rejected candidate */
+    uint8_t need;            /* bytes of the candidate at buf[0] once its header passed, or 0 */
     uint32_t bad_crc;
     uint32_t bad_length;
     uint32_t garbage_bytes;
@@ -74,6 +75,8 @@ typedef struct {
 } link_parser_t;
 
 uint16_t link_crc16(const uint8_t *data, size_t n);
+/* the CRC continued over n more bytes (link_crc16(d, n) == link_crc16_update(0xFFFF, d, n)) */
+uint16_t link_crc16_update(uint16_t crc, const uint8_t *data, size_t n);
 /* payload length of a known type, -1 for an unknown type */
 int link_expected_len(uint8_t type);
 /* writes len + 6 bytes to out; returns that count, 0 if len > 64 */

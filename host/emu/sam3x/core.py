@@ -127,6 +127,19 @@ def thumb_instruction_count(code: bytes) -> int:
     return n
 
 
+def _outside(*ranges: tuple[int, int]) -> list[tuple[int, int]]:
+    """The inclusive ``(lo, hi)`` address ranges of the 32-bit space outside ``ranges``
+    (``(base, size)`` each)."""
+    out, lo = [], 0
+    for base, size in sorted(ranges):
+        if base > lo:
+            out.append((lo, base - 1))
+        lo = max(lo, base + size)
+    if lo <= 0xFFFFFFFF:
+        out.append((lo, 0xFFFFFFFF))
+    return out
+
+
 class _RegBatch:
     """Read or write a fixed list of CPU registers in one libunicorn call."""
 
@@ -553,6 +566,9 @@ class Chip:
     def _install_hooks(self) -> None:
 
         uc = self.uc
+        # the virtual TLB (native fill) before any translation: SRAM data pages without
+        # execute permission (host/emu/_blockcount.py: muembed_tlb_fill)
+        self._tlb_keep = _blockcount.install_tlb_fill(uc)
         # hooks must exist before the first emu_start (docs/background.md)
         native = _blockcount.install(uc, [
             (FLASH_BASE, FLASH_SIZE, self._fptr), (0, FLASH_SIZE, self._fptr),
@@ -584,8 +600,13 @@ class Chip:
                 self._ctr.precise_code = 1
         if not self._precise_code:
             self._add_precise_mem_hooks()
-        uc.hook_add(UC_HOOK_MEM_READ_UNMAPPED | UC_HOOK_MEM_WRITE_UNMAPPED
-                    | UC_HOOK_MEM_FETCH_UNMAPPED | UC_HOOK_MEM_WRITE_PROT, self._on_bad_mem)
+        # unmapped and write-protected accesses, on every address but the SRAM's (all of it
+        # mapped read-write): libunicorn keeps every store to a page covered by any such
+        # hook on its slow path (about 60 ns a store instead of 5)
+        bad = (UC_HOOK_MEM_READ_UNMAPPED | UC_HOOK_MEM_WRITE_UNMAPPED
+               | UC_HOOK_MEM_FETCH_UNMAPPED | UC_HOOK_MEM_WRITE_PROT)
+        for lo, hi in _outside((SRAM0_ALIAS, SRAM0_SIZE), (SRAM_BASE, SRAM_SIZE)):
+            uc.hook_add(bad, self._on_bad_mem, None, lo, hi)
         pages = sorted({a & ~0xFFF for a in (*self._regs, *self._bytes_regs)})
         # MMIO callbacks registered straight with libunicorn (ctypes), skipping the
         # binding's two extra Python wrapper layers; exceptions become model errors

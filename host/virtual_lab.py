@@ -197,7 +197,10 @@ class VirtualLab:
 
     def _draw_noise(self) -> None:
         if self.noise is None:
-            self.n = np.zeros(self.ny)
+            if getattr(self, "_no_noise", None) is None:
+                self._no_noise = np.zeros(self.ny)
+                self._no_noise.flags.writeable = False     # shared by every period
+            self.n = self._no_noise
         else:
             self.n = self.noise.meas_std * self.rng.standard_normal(self.ny)
 

@@ -977,6 +977,14 @@ class Chip:
                     return stop
                 continue
             lines = self._enabled_pending_lines()
+            if self.sleeping and self._fast is not None and lines == self._fast_src[1]:
+                # asleep with only the wake-up line pending: the native wake-up checks the
+                # rest (PRIMASK held it, nothing active) or declines
+                rc = self._fast_wake(lines, self._fast_src[2], c_end, slice_instructions)
+                if rc is not None:
+                    if rc:
+                        return rc
+                    continue
             cand, held = self._candidates(lines)
             in_it = False
             if cand is not None:

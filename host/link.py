@@ -237,6 +237,8 @@ def _check(frame: Frame, typ: int) -> None:
 
 def pack_pil_step(seq: int, adc, r) -> bytes:
     """Frame PIL_STEP: ``seq`` (mod 65536), ADC counts (2, clamped 0..1023), r volts (2)."""
+    if hasattr(adc, "tolist"):
+        adc = adc.tolist()                     # numpy scalars convert slowly one by one
     a = [min(max(int(v), 0), 1023) for v in adc]
     return encode(PIL_STEP, LAYOUT[PIL_STEP].pack(seq & 0xFFFF, a[0], a[1],
                                                    float(r[0]), float(r[1])))

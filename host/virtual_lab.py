@@ -256,7 +256,10 @@ class VirtualLab:
 
     def apply_codes(self, codes) -> None:
         """Set the plant input from DAC codes."""
-        self.u = rig.dac_volts(np.asarray(codes).reshape(self.nu))
+        if type(codes) is tuple and len(codes) == self.nu:
+            self.u = rig.dac_volts(codes)          # a PIL reply's codes: the scalar path
+        else:
+            self.u = rig.dac_volts(np.asarray(codes).reshape(self.nu))
 
     def advance(self) -> None:
         """Integrate the plant exactly over one sample period (ZOH input)."""

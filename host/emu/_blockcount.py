@@ -1,26 +1,37 @@
-"""Native Unicorn callbacks: the instruction-counting block hook (about 50x cheaper than
-Python) and the UART's hot registers.
+"""Native Unicorn callbacks: what the Unicorn SAM3X8E model does per translation block,
+per hot register access and per PIL wake-up, in C (written here because neither unicorn
+nor any other library offers it: Unicorn has no instruction counter, no way to run an
+M-profile exception entry without Python in between, and its own TLB setting makes every
+store to SRAM slow).
 
-A Python ``UC_HOOK_BLOCK`` callback costs about 1.5 us per translation block, which for
-the ~2,400 blocks of one PIL step of a 16-state controller limits PIL to ~250 steps/s.
-Unicorn has no built-in instruction counter, so this module compiles (once, with the host C
-compiler, cached by source hash) a 30-line C callback doing exactly what the Python hook
-does: stop at a deadline, otherwise add the block's instruction count (the Thumb-2 length
-rule on the block's bytes, read straight from the host memory behind flash/SRAM). The
-Python side reads and writes the shared counter struct through ctypes.
+The module compiles its C source once with the host C compiler (cached by source hash)
+and loads it with ctypes; the Python side shares plain structures with it:
 
-The second part serves the SAM3X8E UART's status, receive and transmit holding registers
-(``UART_SR``, ``UART_RHR``, ``UART_THR``: about 100 accesses per PIL step, each a ~2 us
-ctypes callback into Python otherwise) from a shared structure (:class:`UartState`):
-the same rules as :class:`muembed.host.emu.sam3x.uart.Uart`, which keeps the receive
-queue filled and the transmit buffer drained between ``emu_start`` calls. Every access it
-does not serve (other registers of the page, byte accesses, clock off, transmitter
-disabled, buffer full) goes to the page's Python callbacks.
+- the **block hook** (a Python ``UC_HOOK_BLOCK`` callback costs about 1.5 us a block, which
+  for the ~2,000 blocks of one PIL step limits PIL to ~250 steps/s): stop at a deadline,
+  otherwise add the block's instruction count (the Thumb-2 length rule on the block's
+  bytes, kept in a 32 KiB table by address for flash blocks) to the counter (:class:`Counter`);
+- the **UART** status, receive and transmit holding registers (``UART_SR``, ``UART_RHR``,
+  ``UART_THR``: about 100 accesses per PIL step, each a ~2 us ctypes callback into Python
+  otherwise) from :class:`UartState`, by the same rules as
+  :class:`muembed.host.emu.sam3x.uart.Uart`; every access it does not serve goes to the
+  page's Python callbacks;
+- the **DWT_CYCCNT read** while the counter runs (:class:`DwtState`, kept current by
+  :class:`muembed.host.emu.sam3x.dwt.Dwt`), exact to the instruction as
+  ``Chip.access_icount``; the **exception-return hook** (``UC_HOOK_INTR``; any other CPU
+  exception goes to Python);
+- the **virtual-TLB fill** (SRAM without execute permission until code runs there: see
+  the comment at ``muembed_tlb_fill``);
+- the **PIL wake-up** (``muembed_fast_wake``, :class:`FastWake`): ``cpsie i``, the UART
+  exception's entry, its handler, the return and the thread's run to its next stop in one
+  call, as the model's run loop would take them turn by turn; it declines (and Python takes
+  the turns) whenever anything else is pending, due or different.
 
 If no C compiler is available (or ``MUEMBED_EMU_PYHOOK=1``), :func:`load` returns ``None``
 and the emulator falls back to the Python hook and Python registers: same counts, same
 UART traffic, slower. ``MUEMBED_EMU_PYMMIO=1`` keeps the native block hook but serves the
-UART registers in Python (for tests comparing the two).
+UART and DWT registers in Python, ``MUEMBED_EMU_NOFAST=1`` leaves the wake-up to the
+Python turns (for tests comparing them).
 """
 
 from __future__ import annotations

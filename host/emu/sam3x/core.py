@@ -15,7 +15,12 @@ from libunicorn costs about 2 us, so the registers a PIL step touches about 100 
 served by native callbacks where a peripheral offers one
 (:meth:`~muembed.host.emu.sam3x.peripheral.Peripheral.native_mmio`), CPU registers are
 read and written in batches straight through libunicorn, and exception stacking reads and
-writes the SRAM's host memory directly.
+writes the SRAM's host memory directly. The wake-up on a received frame (``cpsie i``, the
+exception of the one peripheral whose line the native side can evaluate, its handler, the
+return, the thread's run to its next stop) is one native call (:meth:`Chip._fast_wake`,
+``muembed_fast_wake`` in :mod:`muembed.host.emu._blockcount`) when nothing else is
+pending or due; a test checks that it changes nothing the firmware sees. ``until`` is
+then asked after that call, not between its turns.
 """
 
 from __future__ import annotations

@@ -357,6 +357,21 @@ typedef struct {
     int64_t err;
 } fast_t;
 
+/* little-endian words in guest memory (whatever the host's byte order) */
+static uint32_t get32(const uint8_t *p)
+{
+    return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16)
+        | ((uint32_t)p[3] << 24);
+}
+
+static void put32(uint8_t *p, uint32_t v)
+{
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+    p[2] = (uint8_t)(v >> 16);
+    p[3] = (uint8_t)(v >> 24);
+}
+
 static uint32_t rd(fast_t *f, void *uc, int i)
 {
     uint32_t v = 0;
@@ -426,8 +441,7 @@ int muembed_fast_wake(void *uc, fast_t *f)
         stk = sram_ptr(f, s2, 32);
         vp = host_ptr(c, f->vtor + 4u * f->exc, 4);
         if (!stk || !vp) return 0;
-        vec = (uint32_t)vp[0] | ((uint32_t)vp[1] << 8) | ((uint32_t)vp[2] << 16)
-            | ((uint32_t)vp[3] << 24);
+        vec = get32(vp);
         if (!(vec & 1u)) return 0;
         sp = s2;
         xpsr = x2;
@@ -444,12 +458,7 @@ int muembed_fast_wake(void *uc, fast_t *f)
     frame[6] = pc & ~1u; frame[7] = xpsr;
     {
         int i;
-        for (i = 0; i < 8; i++) {
-            stk[4 * i] = (uint8_t)frame[i];
-            stk[4 * i + 1] = (uint8_t)(frame[i] >> 8);
-            stk[4 * i + 2] = (uint8_t)(frame[i] >> 16);
-            stk[4 * i + 3] = (uint8_t)(frame[i] >> 24);
-        }
+        for (i = 0; i < 8; i++) put32(&stk[4 * i], frame[i]);
     }
     wr(f, uc, R_MSP, sp);
     wr(f, uc, R_LR, EXC_RETURN_THREAD_MSP);
@@ -467,10 +476,7 @@ int muembed_fast_wake(void *uc, fast_t *f)
     if (!stk) return 2;
     {
         int i;
-        for (i = 0; i < 8; i++) {
-            frame[i] = (uint32_t)stk[4 * i] | ((uint32_t)stk[4 * i + 1] << 8)
-                | ((uint32_t)stk[4 * i + 2] << 16) | ((uint32_t)stk[4 * i + 3] << 24);
-        }
+        for (i = 0; i < 8; i++) frame[i] = get32(&stk[4 * i]);
     }
     sp += 32u + ((frame[7] & XPSR_STKALIGN) ? 4u : 0u);
     wr(f, uc, R_R0, frame[0]); wr(f, uc, R_R1, frame[1]); wr(f, uc, R_R2, frame[2]);
@@ -592,6 +598,20 @@ def load():
     return None
 
 
+def _hook_add(uc, kind: int, lib, symbol: str, data, begin: int = 1, end: int = 0):
+    """Register the library's C function ``symbol`` as a libunicorn hook of ``kind`` with
+    ``data`` (a ctypes structure, or ``None``) as its user data on ``begin..end``;
+    ``(function, handle)`` to keep alive, or ``None`` when libunicorn refuses."""
+    from unicorn.unicorn_py3.unicorn import uclib
+
+    fn = ctypes.cast(getattr(lib, symbol), ctypes.c_void_p)
+    hh = ctypes.c_size_t()
+    ud = None if data is None else ctypes.cast(ctypes.pointer(data), ctypes.c_void_p)
+    err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), kind, fn, ud,
+                            ctypes.c_uint64(begin), ctypes.c_uint64(end))
+    return None if err != 0 else (fn, hh)
+
+
 def install(uc, regions, read_only=()) -> tuple[Counter, object] | None:
     """Add the native block hook to ``uc``; ``regions`` = [(base, size, host_address)].
 
@@ -615,13 +635,8 @@ def install(uc, regions, read_only=()) -> tuple[Counter, object] | None:
         c.base[i], c.size[i], c.mem[i] = base, size, ptr
         c.ro[i] = int(i in read_only)
     c.emu_stop = ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value
-    fn = ctypes.cast(lib.muembed_block_hook, ctypes.c_void_p)
-    hh = ctypes.c_size_t()
-    err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), UC_HOOK_BLOCK, fn,
-                            ctypes.cast(ctypes.pointer(c), ctypes.c_void_p), 1, 0)
-    if err != 0:
-        return None
-    return c, (fn, hh, lib)
+    keep = _hook_add(uc, UC_HOOK_BLOCK, lib, "muembed_block_hook", c)
+    return None if keep is None else (c, (*keep, lib))
 
 
 def install_intr_hook(uc, counter: Counter, py_intr):
@@ -629,7 +644,6 @@ def install_intr_hook(uc, counter: Counter, py_intr):
     ``REASON_EXC_RETURN``), every other CPU exception calls ``py_intr(uc, intno, None)``.
     Returns a keepalive, or ``None`` when the library is unavailable."""
     from unicorn import UC_HOOK_INTR
-    from unicorn.unicorn_py3.unicorn import uclib
 
     lib = load()
     if lib is None:
@@ -645,13 +659,8 @@ def install_intr_hook(uc, counter: Counter, py_intr):
     st = IntrState()
     st.ctr = ctypes.cast(ctypes.pointer(counter), ctypes.c_void_p)
     st.py_intr = ctypes.cast(cfn, ctypes.c_void_p)
-    fn = ctypes.cast(lib.muembed_intr_hook, ctypes.c_void_p)
-    hh = ctypes.c_size_t()
-    err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), UC_HOOK_INTR, fn,
-                            ctypes.cast(ctypes.pointer(st), ctypes.c_void_p), 1, 0)
-    if err != 0:
-        return None
-    return fn, hh, cfn, st
+    keep = _hook_add(uc, UC_HOOK_INTR, lib, "muembed_intr_hook", st)
+    return None if keep is None else (*keep, cfn, st)
 
 
 class TlbState(ctypes.Structure):
@@ -674,13 +683,10 @@ def install_tlb_fill(uc):
     st = TlbState()
     st.ctl = ctypes.cast(uclib.uc_ctl, ctypes.c_void_p)
     uc.ctl_set_tlb_mode(UC_TLB_VIRTUAL)
-    fn = ctypes.cast(lib.muembed_tlb_fill, ctypes.c_void_p)
-    hh = ctypes.c_size_t()
-    err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), UC_HOOK_TLB_FILL, fn,
-                            ctypes.cast(ctypes.pointer(st), ctypes.c_void_p), 1, 0)
-    if err != 0:
-        raise RuntimeError(f"uc_hook_add(UC_HOOK_TLB_FILL) failed ({err})")
-    return st, (fn, hh)
+    keep = _hook_add(uc, UC_HOOK_TLB_FILL, lib, "muembed_tlb_fill", st)
+    if keep is None:
+        raise RuntimeError("uc_hook_add(UC_HOOK_TLB_FILL) failed")
+    return st, keep
 
 
 def install_code_hook(uc, counter: Counter, begin: int, end: int):
@@ -688,16 +694,8 @@ def install_code_hook(uc, counter: Counter, begin: int, end: int):
     ``counter.insn_pc`` (and the block mark ``insn_before``). Returns a keepalive, or
     ``None`` when the library is unavailable."""
     from unicorn import UC_HOOK_CODE
-    from unicorn.unicorn_py3.unicorn import uclib
 
     lib = load()
     if lib is None:
         return None
-    fn = ctypes.cast(lib.muembed_code_hook, ctypes.c_void_p)
-    hh = ctypes.c_size_t()
-    err = uclib.uc_hook_add(uc._uch, ctypes.byref(hh), UC_HOOK_CODE, fn,
-                            ctypes.cast(ctypes.pointer(counter), ctypes.c_void_p),
-                            ctypes.c_uint64(begin), ctypes.c_uint64(end))
-    if err != 0:
-        return None
-    return fn, hh
+    return _hook_add(uc, UC_HOOK_CODE, lib, "muembed_code_hook", counter, begin, end)

@@ -98,6 +98,23 @@ def test_native_and_python_hooks_count_the_same(monkeypatch):
     assert native[1] == python[1]
 
 
+
+def _pil_steps(elf, n=25, seq=lambda i: i):
+    """The pil firmware on a fresh Unicorn transport: the banner, then ``n`` PIL steps
+    (sequence number ``seq(i)``); returns the transport, every byte it sent and the
+    retired-instruction count after each step."""
+    from muembed.host import link
+    from muembed.host.emu.transport import UnicornTransport
+
+    t = UnicornTransport(elf)
+    out = bytearray(t.read(64, 1.0))
+    counts = []
+    for i in range(n):
+        t.write(link.pack_pil_step(seq(i), (600 + 13 * i, 450 - 7 * i), (3.9, 1.2 + 0.01 * i)))
+        out += t.read(30, 1.0)
+        counts.append(t.instructions())
+    return t, bytes(out), counts
+
 def test_native_uart_and_code_hook_match_the_python_paths(monkeypatch):
     """The native UART registers (SR/RHR/THR), the native DWT_CYCCNT read and the
     code-hook way of timing DWT_CYCCNT are speed-ups only: the firmware must see the same
@@ -105,23 +122,15 @@ def test_native_uart_and_code_hook_match_the_python_paths(monkeypatch):
     hook. Compared: every byte the firmware sends (banner, 25 PIL replies with their DWT
     cycle counts), the exact retired instruction count after each step and the emulated
     time -- all must be identical."""
-    from muembed.host import link
     from muembed.host.emu import _blockcount
     from muembed.host.emu.sam3x.core import Chip
-    from muembed.host.emu.transport import UnicornTransport
 
     elf = pc.firmware("pil")["elf"]
 
     def run():
-        t = UnicornTransport(elf)
-        out = bytearray(t.read(64, 1.0))
-        counts = []
-        for i in range(25):
-            t.write(link.pack_pil_step(i, (600 + 13 * i, 450 - 7 * i), (3.9, 1.2 + 0.01 * i)))
-            out += t.read(30, 1.0)
-            counts.append(t.instructions())
+        t, out, counts = _pil_steps(elf)
         e = t.emu
-        return bytes(out), counts, e.cycles, e.stats["emu_starts"], e
+        return out, counts, e.cycles, e.stats["emu_starts"], e
 
     fast = run()
     if not fast[4].native_hook:
@@ -154,22 +163,14 @@ def test_stepping_cpsie_i_in_the_model_changes_nothing_the_firmware_sees(monkeyp
     ``emu_start`` bounded to one block (a speed-up only). Same line traffic (with the
     firmware's DWT cycle counts), same retired-instruction count after every step, same
     emulated time; exactly one ``emu_start`` less per stepped ``cpsie i``."""
-    from muembed.host import link
     from muembed.host.emu.sam3x.core import Chip
-    from muembed.host.emu.transport import UnicornTransport
 
     elf = pc.firmware("pil")["elf"]
     monkeypatch.setenv("MUEMBED_EMU_NOFAST", "1")         # the Python turns (next test: C)
 
     def run():
-        t = UnicornTransport(elf)
-        out = bytearray(t.read(64, 1.0))
-        counts = []
-        for i in range(25):
-            t.write(link.pack_pil_step(i, (600 + 13 * i, 450 - 7 * i), (3.9, 1.2 + 0.01 * i)))
-            out += t.read(30, 1.0)
-            counts.append(t.instructions())
-        return bytes(out), counts, t.emu.cycles, t.emu.time(), t.emu.stats
+        t, out, counts = _pil_steps(elf)
+        return out, counts, t.emu.cycles, t.emu.time(), t.emu.stats
 
     fast = run()
     assert fast[4]["cpsie_stepped"] >= 25                 # one wake per step at least
@@ -187,22 +188,14 @@ def test_native_fast_wake_changes_nothing_the_firmware_sees(monkeypatch):
     firmware's DWT cycle counts, the same retired-instruction count after every step, the
     same emulated time and exception count; every step took the native path, and
     repeated sequence numbers (the firmware answers without computing) too."""
-    from muembed.host import link
-    from muembed.host.emu.transport import UnicornTransport
 
     elf = pc.firmware("pil")["elf"]
 
     def run():
-        t = UnicornTransport(elf)
-        out = bytearray(t.read(64, 1.0))
-        counts = []
-        for i in range(40):
-            seq = i if i % 4 else max(i - 1, 0)            # every 4th step repeats its seq
-            t.write(link.pack_pil_step(seq, (600 + 13 * i, 450 - 7 * i), (3.9, 1.2 + 0.01 * i)))
-            out += t.read(30, 1.0)
-            counts.append(t.instructions())
+        # every 4th step repeats its sequence number (the firmware answers without computing)
+        t, out, counts = _pil_steps(elf, 40, seq=lambda i: i if i % 4 else max(i - 1, 0))
         st = t.emu.stats
-        return bytes(out), counts, t.emu.cycles, t.emu.time(), st["exceptions"], st
+        return out, counts, t.emu.cycles, t.emu.time(), st["exceptions"], st
 
     fast = run()
     if not fast[5]["fast_wakes"]:

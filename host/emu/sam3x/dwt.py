@@ -12,8 +12,6 @@ other access of the page comes here.
 
 from __future__ import annotations
 
-import ctypes
-
 from muembed.host.emu import _blockcount
 from muembed.host.emu.sam3x import regs as R
 from muembed.host.emu.sam3x.peripheral import Peripheral
@@ -85,15 +83,5 @@ class Dwt(Peripheral):
         self.reg(R.DWT_LAR, "DWT_LAR", None, lambda v: None)
 
     def native_mmio(self, counter):
-        lib = _blockcount.load()
-        if lib is None or _blockcount.native_mmio_disabled():
-            return None
-        ns = self.ns
-        ns.ctr = ctypes.cast(ctypes.pointer(counter), ctypes.c_void_p)
-
-        def set_fallback(rd, wr):
-            ns.py_read, ns.py_write = rd, wr
-
-        ud = ctypes.cast(ctypes.pointer(ns), ctypes.c_void_p)
-        return (R.DWT_BASE & ~0xFFF, ctypes.cast(lib.muembed_dwt_read, ctypes.c_void_p),
-                ctypes.cast(lib.muembed_dwt_write, ctypes.c_void_p), ud, set_fallback)
+        return self.native_offer(self.ns, R.DWT_BASE & ~0xFFF, "muembed_dwt_read",
+                                 "muembed_dwt_write", counter)

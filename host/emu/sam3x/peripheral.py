@@ -115,6 +115,27 @@ class Peripheral:
         """
         return None
 
+    def native_offer(self, state, page: int, read: str, write: str, counter):
+        """The :meth:`native_mmio` offer for ``page`` served by the native library's C
+        functions ``read``/``write`` on the ctypes structure ``state`` (whose ``ctr``,
+        ``py_read`` and ``py_write`` fields it fills), or ``None`` without the library or
+        with ``MUEMBED_EMU_PYMMIO=1``."""
+        import ctypes
+
+        from muembed.host.emu import _blockcount
+
+        lib = _blockcount.load()
+        if lib is None or _blockcount.native_mmio_disabled():
+            return None
+        state.ctr = ctypes.cast(ctypes.pointer(counter), ctypes.c_void_p)
+
+        def set_fallback(rd, wr):
+            state.py_read, state.py_write = rd, wr
+
+        return (page, ctypes.cast(getattr(lib, read), ctypes.c_void_p),
+                ctypes.cast(getattr(lib, write), ctypes.c_void_p),
+                ctypes.cast(ctypes.pointer(state), ctypes.c_void_p), set_fallback)
+
     def native_line(self):
         """``(state_address, mask)`` when the native PIL wake-up
         (``muembed_fast_wake`` in :mod:`muembed.host.emu._blockcount`) can tell from the

@@ -151,18 +151,8 @@ class Uart(Peripheral):
         return self.s.rx_pos < self.s.rx_end
 
     def native_mmio(self, counter):
-        lib = _blockcount.load()
-        if lib is None or _blockcount.native_mmio_disabled():
-            return None
-        s = self.s
-        s.ctr = ctypes.cast(ctypes.pointer(counter), ctypes.c_void_p)
-
-        def set_fallback(rd, wr):
-            s.py_read, s.py_write = rd, wr
-
-        ud = ctypes.cast(ctypes.pointer(s), ctypes.c_void_p)
-        return (R.UART_BASE & ~0xFFF, ctypes.cast(lib.muembed_uart_read, ctypes.c_void_p),
-                ctypes.cast(lib.muembed_uart_write, ctypes.c_void_p), ud, set_fallback)
+        return self.native_offer(self.s, R.UART_BASE & ~0xFFF, "muembed_uart_read",
+                                 "muembed_uart_write", counter)
 
     def native_line(self):
         if self._native_line is None:

@@ -3,7 +3,9 @@
 Each ``benchmarks/<topic>.py`` prints its figures and writes
 ``benchmarks/results/<topic>.json``. This runner starts each as its own process (so a
 crash in one does not hide the others), shows its output live, and writes
-``benchmarks/results/summary.json`` with every topic's exit code, wall time and results.
+``benchmarks/results/summary.json`` with every topic's exit code, wall time and results;
+running some topics only updates theirs and keeps the others' last entries (each entry
+says when it ran).
 
 Usage: ``make bench`` (installs the ``bench`` extra first) or
 ``.venv/bin/python benchmarks/run.py [TOPIC ...]``.
@@ -40,7 +42,13 @@ def main(argv: list[str]) -> int:
               f"choose from {', '.join(topics())}", file=sys.stderr)
         return 2
     RESULTS.mkdir(exist_ok=True)
-    summary = {}
+    summary: dict = {}
+    try:
+        old = json.loads((RESULTS / "summary.json").read_text())
+        if isinstance(old, dict):
+            summary = {t: v for t, v in old.items() if t in topics()}
+    except (OSError, ValueError):
+        pass
     for topic in wanted:
         print(f"=== benchmark {topic}", flush=True)
         t0 = time.perf_counter()
@@ -48,12 +56,13 @@ def main(argv: list[str]) -> int:
         res_file = RESULTS / f"{topic}.json"
         res = json.loads(res_file.read_text()) if res_file.exists() else None
         summary[topic] = {"exit_code": rc, "wall_s": time.perf_counter() - t0,
+                          "ran_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                           "results": res}
         print(f"=== {topic}: exit {rc}, {summary[topic]['wall_s']:.1f} s", flush=True)
     tmp = RESULTS / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     tmp.replace(RESULTS / "summary.json")
-    failed = [t for t, s in summary.items() if s["exit_code"] != 0]
+    failed = [t for t in wanted if summary[t]["exit_code"] != 0]
     if failed:
         print(f"benchmarks: {len(failed)} failed: {', '.join(failed)}", file=sys.stderr)
         return 1

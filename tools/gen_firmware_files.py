@@ -28,9 +28,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import os
 import sys
-import tempfile
 import textwrap
 from pathlib import Path
 
@@ -318,14 +316,6 @@ def render_all(root: Path | None = None) -> dict[Path, str]:
             DOC: render_doc(table, (root / DOC).read_text()), RIG_H: render_rig_h()}
 
 
-def _write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true",
@@ -346,7 +336,14 @@ def main(argv=None) -> int:
                 sys.stdout.writelines(difflib.unified_diff(
                     old.splitlines(True), text.splitlines(True), f"a/{rel}", f"b/{rel}"))
         else:
-            _write((a.out or ROOT) / rel, text)
+            from muembed.design.errors import InputError
+            from muembed.design.formats.common import atomic_write_text
+
+            try:                          # temp file + rename, the file mode of the umask
+                atomic_write_text((a.out or ROOT) / rel, text)
+            except InputError as exc:
+                print(f"gen_firmware_files: error: {exc}", file=sys.stderr)
+                return 2
             print(f"wrote {(a.out or ROOT) / rel}")
     if stale:
         print(f"gen_firmware_files: {stale} generated file(s) are stale: run "

@@ -41,10 +41,10 @@ def main(argv):
         @property
         def ExecutedInstructions(self):  # noqa: N802 - Renode's name
             pc = self.pc
-            blk = emu._blk_addr
+            blk = emu._ctr.blk_addr
             if blk <= pc < blk + 4096:
                 code = bytes(emu.uc.mem_read(blk, pc - blk))
-                return emu._blk_before + thumb_instruction_count(code)
+                return emu._ctr.blk_before + thumb_instruction_count(code)
             return emu.icount
 
     cpu = Cpu()

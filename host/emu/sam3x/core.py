@@ -735,30 +735,6 @@ class Chip:
         """Instructions retired since reset (exact)."""
         return self._ctr.icount
 
-    @property
-    def _deadline(self) -> int:
-        return self._ctr.deadline
-
-    @_deadline.setter
-    def _deadline(self, v: int) -> None:
-        self._ctr.deadline = max(0, int(v))
-
-    @property
-    def _stopping(self) -> bool:
-        return bool(self._ctr.stopping)
-
-    @_stopping.setter
-    def _stopping(self, v: bool) -> None:
-        self._ctr.stopping = int(bool(v))
-
-    @property
-    def _blk_addr(self) -> int:
-        return self._ctr.blk_addr
-
-    @property
-    def _blk_before(self) -> int:
-        return self._ctr.blk_before
-
     def _on_block(self, uc, addr, size, _ud):
         """Python twin of the native hook (used when no host C compiler is available)."""
         c = self._ctr
@@ -805,7 +781,7 @@ class Chip:
             self._error = EmulatorError(f"{kind} {address:#010x} ({size} bytes) at "
                                         f"{self.where(pc)}: no memory or peripheral there in "
                                         "the SAM3X8E model")
-        self._stopping = True
+        self._ctr.stopping = 1
         return False
 
     def _mmio_access_fail(self, addr: int, size: int, what: str) -> None:
@@ -814,13 +790,21 @@ class Chip:
             UC_ARM_REG_PC)
         self.fail(f"{what} at {addr:#010x} ({size} bytes) near {self.where(pc)}")
 
-    def _mmio_read(self, offset, size, page):
+    def _mmio_begin(self, offset: int, page: int):
+        """A Python register access at ``page + offset`` begins: note the exact pc of an
+        access to a precise register; ``(addr, (array, index))`` for a byte-wide register,
+        ``(addr, None)`` for the others."""
         addr = page + offset
-        if self._precise_code and (addr & ~3) in self._precise:
+        word = addr & ~3
+        if self._precise_code and word in self._precise:
             self._access_pc = self._precise_pc()
-        if (addr & ~3) in self._bytes_regs:
-            arr, off, _ = self._bytes_regs[addr & ~3]
-            i = off + (addr & 3)
+        b = self._bytes_regs.get(word)
+        return addr, None if b is None else (b[0], b[1] + (addr & 3))
+
+    def _mmio_read(self, offset, size, page):
+        addr, byte_reg = self._mmio_begin(offset, page)
+        if byte_reg is not None:
+            arr, i = byte_reg
             return int.from_bytes(arr[i:i + size], "little")
         reg = self._regs.get(addr & ~3)
         if reg is None:
@@ -836,12 +820,9 @@ class Chip:
         return (v >> (8 * (addr & 3))) & ((1 << (8 * size)) - 1)
 
     def _mmio_write(self, offset, size, value, page):
-        addr = page + offset
-        if self._precise_code and (addr & ~3) in self._precise:
-            self._access_pc = self._precise_pc()
-        if (addr & ~3) in self._bytes_regs:
-            arr, off, _ = self._bytes_regs[addr & ~3]
-            i = off + (addr & 3)
+        addr, byte_reg = self._mmio_begin(offset, page)
+        if byte_reg is not None:
+            arr, i = byte_reg
             arr[i:i + size] = (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
             self.event_soon()
             return
